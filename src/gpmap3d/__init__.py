@@ -1,0 +1,30 @@
+"""gpmap3d: probabilistic 3-D maps from range scans with Gaussian processes.
+
+One continuous signed-distance field with a variance everywhere, from which come an
+occupancy map and a surface mesh with per-vertex uncertainty, updated recursively
+scan by scan (local GPs over octree blocks fused by Bayesian Committee Machines;
+Kim & Kim 2014).
+"""
+
+from . import config, kernels
+from ._version import __version__
+from .exceptions import FileFormatError, InputError, NumericalError
+from .gpmap import CellTable, GPMap, Prediction, UpdateStats
+from .kernels import Hyperparameters, make_kernel
+from .surface import Mesh
+
+__all__ = [
+    "CellTable",
+    "FileFormatError",
+    "GPMap",
+    "Hyperparameters",
+    "InputError",
+    "Mesh",
+    "NumericalError",
+    "Prediction",
+    "UpdateStats",
+    "__version__",
+    "config",
+    "kernels",
+    "make_kernel",
+]

@@ -1,0 +1,232 @@
+"""Recursive Bayesian Committee Machine state in information form (Kim & Kim 2014, Sec. 5).
+
+Per cell (static cell assumption, Eqs. 21-22, with λ = 1/σ²)::
+
+    ξ ← ξ + μ_t / σ_t²,   λ ← λ + 1/σ_t² − λ0,   mean = ξ/λ,   var = 1/λ
+
+Per block (static block assumption, Eqs. 17-18)::
+
+    ξ ← ξ + Σ_t⁻¹ μ_t,   Λ ← Λ + Σ_t⁻¹ − K**⁻¹
+
+The block state is kept in the prior-whitened basis ``g = L0⁻¹ f`` (``K** = L0 L0ᵀ``):
+``Λ̃ = L0ᵀ Λ L0`` and ``ξ̃ = L0ᵀ ξ``. This is the same information, in a basis where the
+prior is the identity, so Λ̃ ⪰ I is always well conditioned (Λ itself has the
+condition number of K**, about 1e10 on a 10³-cell block). A cell or block never
+predicted keeps the prior: mean 0 and variance k(x, x).
+
+Storage is paged (fixed-size pages of rows), so growing the map never copies it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .localgp import cholesky_jitter
+
+__all__ = ["BlockState", "CellState", "PagedRows"]
+
+
+class PagedRows:
+    """A growable table of rows of shape ``row_shape``, stored in pages of ``page`` rows."""
+
+    def __init__(self, row_shape: tuple[int, ...], page: int, fill: float, *, dtype, device):
+        self.row_shape = tuple(row_shape)
+        self.page = int(page)
+        self.fill = fill
+        self.dtype = dtype
+        self.device = torch.device(device)
+        self.pages: list[torch.Tensor] = []
+        self.n_rows = 0
+
+    def __len__(self) -> int:
+        return self.n_rows
+
+    def extend(self, n: int, init: torch.Tensor | None = None) -> None:
+        """Append ``n`` rows, filled with ``fill`` or with ``init`` (broadcast to a row)."""
+        self.n_rows += n
+        while len(self.pages) * self.page < self.n_rows:
+            p = torch.full(
+                (self.page, *self.row_shape), self.fill, dtype=self.dtype, device=self.device
+            )
+            if init is not None:
+                p[:] = init
+            self.pages.append(p)
+
+    def _split(self, rows: np.ndarray):
+        rows = np.asarray(rows, dtype=np.int64)
+        page_of = rows // self.page
+        for p in np.unique(page_of):
+            sel = np.flatnonzero(page_of == p)
+            slots = torch.as_tensor(rows[sel] % self.page, device=self.device)
+            yield int(p), torch.as_tensor(sel, device=self.device), slots
+
+    def gather(self, rows: np.ndarray) -> torch.Tensor:
+        """Rows ``(R, *row_shape)`` at the given row numbers."""
+        out = torch.empty((len(rows), *self.row_shape), dtype=self.dtype, device=self.device)
+        for p, sel, slots in self._split(rows):
+            out[sel] = self.pages[p][slots]
+        return out
+
+    def gather_elements(self, rows: np.ndarray, cols: np.ndarray) -> torch.Tensor:
+        """Elements ``(R,)`` at ``(rows[i], cols[i])`` of 1-D rows."""
+        out = torch.empty(len(rows), dtype=self.dtype, device=self.device)
+        cols_t = torch.as_tensor(np.asarray(cols, dtype=np.int64), device=self.device)
+        for p, sel, slots in self._split(rows):
+            out[sel] = self.pages[p][slots, cols_t[sel]]
+        return out
+
+    def add(self, rows: np.ndarray, values: torch.Tensor) -> None:
+        """Add ``values (R, *row_shape)`` to distinct rows."""
+        for p, sel, slots in self._split(rows):
+            self.pages[p].index_add_(0, slots, values[sel])
+
+    def set(self, rows: np.ndarray, values: torch.Tensor) -> None:
+        """Overwrite distinct rows with ``values (R, *row_shape)``."""
+        for p, sel, slots in self._split(rows):
+            self.pages[p][slots] = values[sel]
+
+
+class CellState:
+    """Per-cell information state: ξ and λ for every cell of every predicted block.
+
+    Parameters
+    ----------
+    n_cells : int
+        Cells per block, m³.
+    prior_var : float
+        k(x, x); λ0 = 1 / prior_var.
+    """
+
+    kind = "cell"
+
+    def __init__(self, n_cells: int, prior_var: float, *, dtype, device, page: int = 256):
+        self.n_cells = n_cells
+        self.prior_var = float(prior_var)
+        self.xi = PagedRows((n_cells,), page, 0.0, dtype=dtype, device=device)
+        self.lam = PagedRows((n_cells,), page, 1.0 / self.prior_var, dtype=dtype, device=device)
+
+    def __len__(self) -> int:
+        return len(self.xi)
+
+    def extend(self, n: int) -> None:
+        """Append ``n`` blocks at the prior."""
+        self.xi.extend(n)
+        self.lam.extend(n)
+
+    def fuse(self, rows: np.ndarray, dxi: torch.Tensor, dlam: torch.Tensor) -> None:
+        """Eqs. 21-22: add the summed increments ``Σ μ/σ²`` and ``Σ (1/σ² − λ0)`` (R, m³)."""
+        self.xi.add(rows, dxi)
+        self.lam.add(rows, dlam)
+
+    def mean_var(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fused mean and variance (R, m³) of whole blocks."""
+        lam = self.lam.gather(rows)
+        return self.xi.gather(rows) / lam, 1.0 / lam
+
+    def cell_mean_var(
+        self, rows: np.ndarray, cols: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fused mean and variance (R,) of single cells ``(rows[i], cols[i])``."""
+        lam = self.lam.gather_elements(rows, cols)
+        return self.xi.gather_elements(rows, cols) / lam, 1.0 / lam
+
+
+class BlockState:
+    """Per-block information state with full information matrices, in the whitened basis.
+
+    Parameters
+    ----------
+    L0 : (m³, m³) tensor
+        Cholesky factor of the prior covariance K** of one block's cells (the same for
+        every block, the kernel being stationary).
+    prior_var : float
+        k(x, x).
+    """
+
+    kind = "block"
+
+    def __init__(self, L0: torch.Tensor, prior_var: float, *, page: int = 8):
+        n = L0.shape[0]
+        dtype, device = L0.dtype, L0.device
+        self.n_cells = n
+        self.prior_var = float(prior_var)
+        self.L0 = L0
+        self.xi_w = PagedRows((n,), 256, 0.0, dtype=dtype, device=device)
+        self.lam_w = PagedRows((n, n), page, 0.0, dtype=dtype, device=device)
+        self._eye = torch.eye(n, dtype=dtype, device=device)
+        # Mean and variance, refreshed for the blocks each update touches.
+        self.mean = PagedRows((n,), 256, 0.0, dtype=dtype, device=device)
+        self.var = PagedRows((n,), 256, self.prior_var, dtype=dtype, device=device)
+
+    def __len__(self) -> int:
+        return len(self.xi_w)
+
+    def extend(self, n: int) -> None:
+        """Append ``n`` blocks at the prior (Λ̃ = I, ξ̃ = 0)."""
+        self.xi_w.extend(n)
+        self.lam_w.extend(n, init=self._eye)
+        self.mean.extend(n)
+        self.var.extend(n)
+
+    def fuse(self, rows: np.ndarray, dxi_w: torch.Tensor, dlam_w: torch.Tensor) -> float:
+        """Eqs. 17-18 in the whitened basis, then refresh mean and variance.
+
+        Parameters
+        ----------
+        rows : (R,) int64
+            Distinct block rows.
+        dxi_w : (R, m³) tensor
+            Sum over this scan's GPs of ``L0ᵀ Σ_t⁻¹ μ_t``.
+        dlam_w : (R, m³, m³) tensor
+            Sum of ``L0ᵀ (Σ_t⁻¹ − K**⁻¹) L0``.
+
+        Returns
+        -------
+        float
+            Largest jitter used to factorise Λ̃.
+        """
+        lam = self.lam_w.gather(rows) + dlam_w
+        lam = 0.5 * (lam + lam.transpose(-1, -2))
+        xi = self.xi_w.gather(rows) + dxi_w
+        self.lam_w.set(rows, lam)
+        self.xi_w.set(rows, xi)
+        mean, var, jitter = self._posterior(lam, xi)
+        self.mean.set(rows, mean)
+        self.var.set(rows, var)
+        return float(jitter.max()) if len(jitter) else 0.0
+
+    def _posterior(self, lam_w, xi_w):
+        # f = L0 g with g ~ N(Λ̃⁻¹ ξ̃, Λ̃⁻¹):  mean = L0 Λ̃⁻¹ ξ̃,  cov = L0 Λ̃⁻¹ L0ᵀ.
+        R, jitter = cholesky_jitter(lam_w, what="block information")
+        mean = (self.L0 @ torch.cholesky_solve(xi_w[..., None], R))[..., 0]
+        T = torch.linalg.solve_triangular(R, self.L0.T.expand_as(R), upper=False)  # R⁻¹ L0ᵀ
+        var = (T * T).sum(-2).clamp(max=self.prior_var)
+        return mean, var, jitter
+
+    def mean_var(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fused mean and variance (R, m³) of whole blocks."""
+        return self.mean.gather(rows), self.var.gather(rows)
+
+    def cell_mean_var(
+        self, rows: np.ndarray, cols: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fused mean and variance (R,) of single cells."""
+        return self.mean.gather_elements(rows, cols), self.var.gather_elements(rows, cols)
+
+    def information(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """The information vector ξ (R, m³) and matrix Λ (R, m³, m³) in the cell basis.
+
+        ``Λ = L0⁻ᵀ Λ̃ L0⁻¹``, ``ξ = L0⁻ᵀ ξ̃``; for inspection and tests (ill-conditioned).
+        """
+        lam_w = self.lam_w.gather(rows)
+        L0 = self.L0.expand_as(lam_w)
+        A = torch.linalg.solve_triangular(L0.transpose(-1, -2), lam_w, upper=True)  # L0⁻ᵀ Λ̃
+        # Λ = A L0⁻¹, so Λᵀ = L0⁻ᵀ Aᵀ.
+        lam = torch.linalg.solve_triangular(
+            L0.transpose(-1, -2), A.transpose(-1, -2), upper=True
+        ).transpose(-1, -2)
+        xi = torch.linalg.solve_triangular(
+            L0.transpose(-1, -2), self.xi_w.gather(rows)[..., None], upper=True
+        )[..., 0]
+        return xi, lam

@@ -1,0 +1,297 @@
+"""The ``gpmap3d`` command.
+
+Examples
+--------
+::
+
+    gpmap3d demo --out demo_out
+    gpmap3d map scan0.ply scan1.ply --origin 0 0 1.3 --out my_map
+    gpmap3d map --sequence scans.yaml --resolution 0.05 --block-size 0.5 --fit --out my_map
+    gpmap3d config
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+
+from ._version import __version__
+
+__all__ = ["main"]
+
+EPILOG = """examples:
+  gpmap3d demo --out demo_out
+  gpmap3d map scan0.ply scan1.ply --origin 0 0 1.3 --out my_map
+  gpmap3d map --sequence scans.yaml --resolution 0.05 --block-size 0.5 --fit --out my_map
+"""
+
+
+def _cap(value: str):
+    if value.lower() == "none":
+        return None
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or 'none', got {value!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError("must be at least 1")
+    return n
+
+
+def _map_options(p: argparse.ArgumentParser, *, resolution: float, block_size: float) -> None:
+    g = p.add_argument_group("map parameters")
+    g.add_argument(
+        "--resolution",
+        type=float,
+        default=resolution,
+        help="cell edge, metres (default %(default)s)",
+    )
+    g.add_argument(
+        "--block-size",
+        type=float,
+        default=block_size,
+        help="block edge, metres, a multiple of the resolution (default %(default)s)",
+    )
+    g.add_argument("--kernel", default="matern32*sparse", help="kernel spec (default %(default)s)")
+    g.add_argument("--sigma-f", type=float, default=0.1078, help="signal std (default %(default)s)")
+    g.add_argument(
+        "--ell-m", type=float, default=0.05894, help="Matérn length-scale, m (default %(default)s)"
+    )
+    g.add_argument(
+        "--ell-s",
+        type=float,
+        default=0.06704,
+        help="sparse-kernel support, m (default %(default)s)",
+    )
+    g.add_argument(
+        "--noise-std", type=float, default=2.616e-4, help="noise std, m (default %(default)s)"
+    )
+    g.add_argument(
+        "--gap",
+        type=float,
+        default=0.001,
+        help="hit-to-empty-point distance, m (default %(default)s)",
+    )
+    g.add_argument(
+        "--max-points-per-gp",
+        type=_cap,
+        default=100,
+        help="largest local GP, or 'none' (default %(default)s)",
+    )
+    g.add_argument(
+        "--update",
+        choices=("cell", "block"),
+        default="cell",
+        help="BCM update (default %(default)s)",
+    )
+    g.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
+    g.add_argument("--device", default="cpu", help="torch device (default %(default)s)")
+    g.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    g.add_argument(
+        "--fit", action="store_true", help="train the hyperparameters on the scans first"
+    )
+    o = p.add_argument_group("output")
+    o.add_argument("--out", required=True, help="output directory (created)")
+    o.add_argument("--no-progress", action="store_true", help="no progress bar")
+    o.add_argument("--no-pictures", action="store_true", help="skip the PNG pictures")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gpmap3d",
+        description="Gaussian-process 3-D maps from range scans: occupancy, mesh and variance.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"gpmap3d {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser(
+        "demo",
+        help="map the built-in synthetic scene",
+        description="Scan a built-in scene of analytic shapes by ray casting, map it "
+        "scan by scan and write the mesh, occupancy grid, pictures and a summary.",
+    )
+    demo.add_argument("--scans", type=int, default=6, help="number of scans (default %(default)s)")
+    demo.add_argument(
+        "--rays", type=int, default=80, help="rays per axis per scan (default %(default)s)"
+    )
+    demo.add_argument(
+        "--noise", type=float, default=2e-4, help="range noise std, m (default %(default)s)"
+    )
+    _map_options(demo, resolution=0.002, block_size=0.02)
+    mp = sub.add_parser(
+        "map",
+        help="map scan files",
+        description="Build a map from scan files (PLY/PCD/XYZ/NPY) or a sequence file.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    mp.add_argument("files", nargs="*", help="scan files, mapped in the order given")
+    mp.add_argument("--sequence", help="JSON/YAML sequence file listing scans and origins")
+    mp.add_argument(
+        "--origin",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="sensor origin of every scan file (else taken from the files)",
+    )
+    _map_options(mp, resolution=0.002, block_size=0.02)
+    sub.add_parser("config", help="print the default map parameters and numerical settings as JSON")
+    return parser
+
+
+def _build_map(args):
+    from .gpmap import GPMap
+
+    return GPMap(
+        resolution=args.resolution,
+        block_size=args.block_size,
+        kernel=args.kernel,
+        hyperparameters=dict(
+            sigma_f=args.sigma_f, ell_m=args.ell_m, ell_s=args.ell_s, noise_std=args.noise_std
+        ),
+        gap=args.gap,
+        max_points_per_gp=args.max_points_per_gp,
+        update=args.update,
+        seed=args.seed,
+        device=args.device,
+        dtype=args.dtype,
+    )
+
+
+def _run(args, scans, extra_config: dict) -> dict:
+    from tqdm import tqdm
+
+    from .outputs import write_map_outputs
+
+    m = _build_map(args)
+    config = {k: v for k, v in vars(args).items() if k not in ("func",)}
+    config.update(extra_config)
+    if args.fit:
+        t0 = time.perf_counter()
+        fit = m.fit_hyperparameters(scans)
+        print(
+            f"trained hyperparameters in {time.perf_counter() - t0:.1f} s: "
+            + ", ".join(f"{k}={v:.4g}" for k, v in fit.hyperparameters.items())
+        )
+    stats = []
+    bar = tqdm(scans, desc="mapping", unit="scan", disable=args.no_progress)
+    for points, origin in bar:
+        s = m.update(points, origin)
+        stats.append(s)
+        bar.set_postfix(blocks=m.n_blocks, last=f"{s.seconds:.2f}s")
+    bar.close()
+    summary = write_map_outputs(m, args.out, stats, config=config, pictures=not args.no_pictures)
+    print(
+        f"{summary['scans']} scans, {summary['blocks']} blocks, {summary['cells']} cells, "
+        f"{summary['occupied_cells']} occupied"
+    )
+    print(
+        "seconds per scan: "
+        + " ".join(f"{t:.2f}" for t in summary["seconds_per_scan"])
+        + f"  (total {summary['total_seconds']:.2f} s)"
+    )
+    print(f"mesh: {summary['mesh_vertices']} vertices, {summary['mesh_faces']} faces")
+    print(f"wrote {', '.join(summary['files'])} to {args.out}")
+    return summary
+
+
+def _demo(args) -> int:
+    import numpy as np
+
+    from .datasets import synthetic
+    from .io import read_occupancy  # noqa: F401  (import check of the I/O stack)
+    from .outputs import write_json
+
+    scene = synthetic.demo_scene()
+    scans = synthetic.demo_scans(
+        scene,
+        n_scans=args.scans,
+        n_rays=(args.rays, args.rays),
+        noise_std=args.noise,
+        seed=args.seed,
+    )
+    summary = _run(args, scans, {"scene": "built-in demo scene (sphere, box, cylinder)"})
+    # The scene is analytic, so the mesh can be checked against the true surface.
+    from .io.points import read_points
+
+    verts = (
+        read_points(f"{args.out}/mesh.ply").points if summary["mesh_vertices"] else np.zeros((0, 3))
+    )
+    err = np.abs(scene.signed_distance(verts)) if len(verts) else np.zeros(1)
+    summary["mesh_error_m"] = {
+        "median": float(np.median(err)),
+        "p95": float(np.percentile(err, 95)),
+        "max": float(err.max()),
+    }
+    write_json(f"{args.out}/summary.json", summary)
+    print(
+        "mesh distance to the true surface: median {:.2f} mm, 95% {:.2f} mm, max {:.2f} mm".format(
+            *(1e3 * summary["mesh_error_m"][k] for k in ("median", "p95", "max"))
+        )
+    )
+    return 0
+
+
+def _map(args) -> int:
+    from .exceptions import InputError
+    from .io import read_sequence
+    from .io.sequence import load_scan
+
+    if bool(args.files) == bool(args.sequence):
+        raise InputError("give scan files or --sequence FILE (one of the two)")
+    if args.sequence:
+        scans = read_sequence(args.sequence)
+    else:
+        scans = [load_scan(f, args.origin) for f in args.files]
+    _run(args, scans, {"inputs": args.files or [args.sequence]})
+    return 0
+
+
+def _config(args) -> int:
+    import dataclasses
+
+    from .config import settings
+    from .gpmap import GPMap
+
+    m = GPMap()
+    print(
+        json.dumps(
+            {
+                "map": {
+                    "resolution": m.resolution,
+                    "block_size": m.block_size,
+                    "kernel": m.kernel.spec,
+                    "hyperparameters": m.hyperparameters,
+                    "gap": m.gap,
+                    "max_points_per_gp": m.max_points_per_gp,
+                    "update": m.update_mode,
+                    "seed": m.seed,
+                    "occupancy_alpha": m.occupancy_alpha,
+                    "occupancy_beta": m.occupancy_beta,
+                },
+                "settings": dataclasses.asdict(settings),
+            },
+            indent=2,
+        )
+    )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit status (2 for bad input)."""
+    args = _parser().parse_args(argv)
+    from .exceptions import GPMapError
+
+    try:
+        return {"demo": _demo, "map": _map, "config": _config}[args.command](args)
+    except GPMapError as exc:
+        print(f"gpmap3d: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""Numerical settings in one place.
+
+All tolerances the library uses live in :data:`settings`. Change them for a block of
+code with :func:`override`, which restores the previous values on exit::
+
+    from gpmap3d import config
+    with config.override(jitter_max=1e-2):
+        ...
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from collections.abc import Iterator
+
+__all__ = ["Settings", "override", "settings"]
+
+
+@dataclasses.dataclass
+class Settings:
+    """Numerical settings.
+
+    Attributes
+    ----------
+    jitter_start : float
+        First jitter of the Cholesky ladder, relative to the mean diagonal of the matrix.
+        The ladder first tries no jitter at all.
+    jitter_factor : float
+        Ratio between consecutive rungs of the ladder.
+    jitter_max : float
+        Largest relative jitter tried before :class:`~gpmap3d.exceptions.NumericalError`.
+    variance_floor : float
+        Smallest predictive variance, relative to the prior variance k(x, x). Negative or
+        tiny variances from round-off are clamped up to it.
+    unknown_variance_ratio : float
+        A cell whose variance exceeds this fraction of the prior variance is "unknown"
+        (used by default for masking meshes and pictures).
+    surface_variance_ratio : float
+        Default variance threshold of meshes, as a fraction of the prior variance: the
+        surface is kept only where the GP is confident.
+    batch_bytes : int
+        Memory budget, in bytes, for one batch of local GPs on the hot path.
+    """
+
+    jitter_start: float = 1e-12
+    jitter_factor: float = 10.0
+    jitter_max: float = 1e-4
+    variance_floor: float = 1e-12
+    unknown_variance_ratio: float = 0.5
+    surface_variance_ratio: float = 0.01
+    batch_bytes: int = 256 * 2**20
+
+
+settings = Settings()
+
+
+@contextlib.contextmanager
+def override(**changes: float) -> Iterator[Settings]:
+    """Temporarily change fields of :data:`settings`.
+
+    Parameters
+    ----------
+    **changes
+        Field names of :class:`Settings` and their temporary values.
+
+    Raises
+    ------
+    TypeError
+        If a name is not a field of :class:`Settings`.
+    """
+    names = {f.name for f in dataclasses.fields(Settings)}
+    unknown = set(changes) - names
+    if unknown:
+        raise TypeError(f"unknown settings {sorted(unknown)}; valid names are {sorted(names)}")
+    old = {k: getattr(settings, k) for k in changes}
+    try:
+        for k, v in changes.items():
+            setattr(settings, k, v)
+        yield settings
+    finally:
+        for k, v in old.items():
+            setattr(settings, k, v)

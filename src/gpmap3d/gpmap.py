@@ -1,0 +1,518 @@
+"""GPMap: a recursively updated Gaussian-process map of one signed-distance field.
+
+The pipeline of Kim & Kim (2014), one scan at a time: hits and virtual empty points
+→ octree blocks and extended blocks → batched local GPs → BCM fusion. Queries
+return the fused value of the cell that contains each point; occupancy comes from
+PLSC and the surface from marching cubes on the fused mean.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Iterable, Mapping
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from . import blocks as _blocks
+from ._validation import as_points, check_choice, check_int, check_positive
+from .bcm import BlockState, CellState
+from .blocks import BlockGrid, BlockIndex
+from .config import settings
+from .engine import ScanProblem, block_increments, cell_increments
+from .exceptions import InputError, NotFittedError
+from .kernels import Hyperparameters, Kernel, make_kernel
+from .localgp import prior_factor
+from .occupancy import default_plsc, fit_plsc, plsc
+from .scans import Scan, training_data
+from .surface import Mesh, marching_cubes_blocks
+
+__all__ = ["CellTable", "GPMap", "Prediction", "UpdateStats"]
+
+logger = logging.getLogger(__name__)
+
+
+class Prediction(NamedTuple):
+    """Posterior of the signed distance at query points.
+
+    Attributes
+    ----------
+    mean : (M,) float64 ndarray
+        Metres; positive inside / occupied.
+    var : (M,) float64 ndarray
+        m²; the prior variance ``sigma_f**2`` where nothing was predicted.
+    """
+
+    mean: np.ndarray
+    var: np.ndarray
+
+
+class CellTable(NamedTuple):
+    """Every predicted cell of the map.
+
+    Attributes
+    ----------
+    xyz : (C, 3) float64 ndarray
+        Cell centres, metres.
+    mean, var : (C,) float64 ndarray
+        Fused posterior of each cell.
+    """
+
+    xyz: np.ndarray
+    mean: np.ndarray
+    var: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class UpdateStats:
+    """What one :meth:`GPMap.update` did.
+
+    Attributes
+    ----------
+    scan : int
+        0-based number of the update.
+    n_points : int
+        Hits in the scan.
+    n_train : int
+        Training points (hits and virtual empty points).
+    n_blocks : int
+        Blocks predicted by this scan.
+    n_new_blocks : int
+        Of those, blocks the map did not hold yet.
+    n_chunks : int
+        Local GPs (chunks) solved.
+    max_chunk : int
+        Largest chunk, in points.
+    jitter : float
+        Largest absolute jitter added to any factorised matrix (0 if none).
+    predict_seconds, update_seconds, seconds : float
+        Wall time of the local GP predictions, of the BCM fusion, and in total.
+    """
+
+    scan: int
+    n_points: int
+    n_train: int
+    n_blocks: int
+    n_new_blocks: int
+    n_chunks: int
+    max_chunk: int
+    jitter: float
+    predict_seconds: float
+    update_seconds: float
+    seconds: float
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+class GPMap:
+    """Gaussian-process occupancy map and surface, updated scan by scan.
+
+    Parameters
+    ----------
+    resolution : float
+        Cell edge, metres (default 0.002, the paper's bunny setting).
+    block_size : float
+        Block edge, metres, a whole multiple of ``resolution`` (default 0.02).
+    kernel : str or Kernel
+        Covariance function, e.g. ``"matern32*sparse"`` (default), ``"matern52"``, ``"se"``,
+        ``"sparse"``, ``"thinplate"``, or a :class:`~gpmap3d.kernels.Kernel`.
+    hyperparameters : dict, optional
+        ``sigma_f``, ``ell_m``, ``ell_s``, ``noise_std``; missing ones take the paper's
+        bunny values (0.1078, 0.05894, 0.06704, 2.616e-4).
+    gap : float
+        Distance from each hit to its virtual empty point, metres (default 0.001).
+    max_points_per_gp : int or None
+        Largest local GP; larger extended blocks are split at random into balanced
+        chunks fused by the BCM (default 100). None keeps every extended block whole.
+    update : {"cell", "block"}
+        Recursive per-cell BCM (default; mean and variance per cell) or per-block BCM
+        (full information matrix per block, dependent prediction).
+    seed : int
+        Seed of the random chunking.
+    occupancy_alpha, occupancy_beta : float, optional
+        PLSC parameters; defaults from :func:`~gpmap3d.occupancy.default_plsc`.
+    device : str
+        Torch device, ``"cpu"`` (default) or ``"cuda"``.
+    dtype : {"float64", "float32"}
+        Precision of the GP computations (default float64).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpmap3d import GPMap
+    >>> from gpmap3d.datasets import synthetic
+    >>> scene = synthetic.demo_scene()
+    >>> points, origin = synthetic.scan(scene, origin=[0.3, 0.2, 0.25], n_rays=(24, 24))
+    >>> m = GPMap(resolution=0.004, block_size=0.02)
+    >>> stats = m.update(points, origin)
+    >>> mean, var = m.query(points[:5])
+    >>> bool(np.all(np.abs(mean) < 0.004))
+    True
+    """
+
+    def __init__(
+        self,
+        resolution: float = 0.002,
+        block_size: float = 0.02,
+        kernel: str | Kernel = "matern32*sparse",
+        hyperparameters: Mapping[str, float] | Hyperparameters | None = None,
+        gap: float = 0.001,
+        max_points_per_gp: int | None = 100,
+        update: str = "cell",
+        seed: int = 0,
+        *,
+        occupancy_alpha: float | None = None,
+        occupancy_beta: float | None = None,
+        device: str = "cpu",
+        dtype: str = "float64",
+    ) -> None:
+        self.grid = BlockGrid(resolution, block_size)
+        self.kernel = make_kernel(kernel)
+        self._hp = Hyperparameters.from_any(hyperparameters)
+        self.gap = check_positive(gap, "gap")
+        self.max_points_per_gp = (
+            None if max_points_per_gp is None else check_int(max_points_per_gp, "max_points_per_gp")
+        )
+        self.update_mode = check_choice(update, "update", ("cell", "block"))
+        self.seed = check_int(seed, "seed", minimum=0)
+        a0, b0 = default_plsc(self.grid.resolution)
+        self.occupancy_alpha = (
+            a0 if occupancy_alpha is None else check_positive(occupancy_alpha, "occupancy_alpha")
+        )
+        self.occupancy_beta = b0 if occupancy_beta is None else float(occupancy_beta)
+        self.dtype = _DTYPES[check_choice(dtype, "dtype", tuple(_DTYPES))]
+        try:
+            self.device = torch.device(device)
+        except (RuntimeError, TypeError) as exc:
+            raise InputError(f"invalid `device` {device!r}: {exc}") from None
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise InputError("`device` is 'cuda' but torch reports no CUDA device")
+        self.reset()
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def resolution(self) -> float:
+        return self.grid.resolution
+
+    @property
+    def block_size(self) -> float:
+        return self.grid.block_size
+
+    @property
+    def hyperparameters(self) -> dict[str, float]:
+        """The four hyperparameters, as a dict (a copy)."""
+        return self._hp.to_dict()
+
+    @hyperparameters.setter
+    def hyperparameters(self, value: Mapping[str, float]) -> None:
+        if self.n_blocks:
+            raise InputError(
+                "cannot change the hyperparameters of a map that holds data; call reset() first"
+            )
+        self._hp = Hyperparameters.from_any({**self._hp.to_dict(), **dict(value)})
+        self.reset()
+
+    @property
+    def n_blocks(self) -> int:
+        """Number of predicted blocks."""
+        return len(self._index)
+
+    @property
+    def n_cells(self) -> int:
+        """Number of predicted cells (blocks × m³)."""
+        return self.n_blocks * self.grid.cells_per_block
+
+    @property
+    def n_updates(self) -> int:
+        """Number of scans fused so far."""
+        return self._n_updates
+
+    @property
+    def block_keys(self) -> np.ndarray:
+        """(K, 3) int64 keys of the predicted blocks, in insertion order."""
+        return _blocks.decode(self._index.codes)
+
+    @property
+    def prior_variance(self) -> float:
+        """k(x, x) = sigma_f²: the variance of a cell never predicted."""
+        return self._hp.sigma_f**2
+
+    def __repr__(self) -> str:
+        return (
+            f"GPMap(resolution={self.resolution}, block_size={self.block_size}, "
+            f"kernel={self.kernel.spec!r}, update={self.update_mode!r}, "
+            f"blocks={self.n_blocks}, scans={self.n_updates})"
+        )
+
+    # ------------------------------------------------------------------ mapping
+    def reset(self) -> GPMap:
+        """Forget all data (the map returns to the prior); keeps every parameter."""
+        self._index = BlockIndex()
+        self._rng = np.random.default_rng(self.seed)
+        self._n_updates = 0
+        self._theta = self._hp.tensors(self.dtype, self.device)
+        self._offsets = torch.as_tensor(
+            self.grid.cell_offsets(), dtype=self.dtype, device=self.device
+        )
+        self._state = None  # built on first use: the block state needs chol(K**)
+        return self
+
+    def _get_state(self) -> CellState | BlockState:
+        if self._state is None:
+            var0 = self.prior_variance
+            if self.update_mode == "cell":
+                self._state = CellState(
+                    self.grid.cells_per_block, var0, dtype=self.dtype, device=self.device
+                )
+            else:
+                L0, jitter = prior_factor(self.kernel, self._theta, self._offsets)
+                if float(jitter) > 0:
+                    logger.info("prior cell covariance needed jitter %.3g", float(jitter))
+                self._state = BlockState(L0, var0)
+        return self._state
+
+    def update(self, points, origin) -> UpdateStats:
+        """Fuse one scan into the map.
+
+        Parameters
+        ----------
+        points : array_like, (N, 3)
+            Hit points, metres, world frame.
+        origin : array_like, (3,) or (N, 3)
+            Sensor origin of the scan, or of each point.
+
+        Returns
+        -------
+        UpdateStats
+
+        Raises
+        ------
+        InputError
+            Invalid points or origins (the map is left unchanged).
+        NumericalError
+            A local GP could not be factorised even with the largest jitter.
+        """
+        t_start = time.perf_counter()
+        grid = self.grid
+        # 1. Scan -> training data: hits (y = 0) and virtual empty points (y = -gap).
+        scan = Scan.from_arrays(points, origin, gap=self.gap)
+        X, y = training_data(scan, self.gap)
+        # 2. Blocks: each point joins the extended blocks of its block's 27 neighbours.
+        point_blocks = grid.blocks_of_cells(grid.cells_of(X))
+        targets, members = _blocks.extended_members(point_blocks)
+        # 3. Local GPs: split large extended blocks at random into chunks.
+        chunks = _blocks.make_chunks(targets, members, self.max_points_per_gp, self._rng)
+        state = self._get_state()
+        rows, n_new = self._index.insert(chunks.block_codes)
+        state.extend(n_new)
+        problem = ScanProblem(
+            X=torch.as_tensor(X, dtype=self.dtype, device=self.device),
+            y=torch.as_tensor(y, dtype=self.dtype, device=self.device),
+            chunks=chunks,
+            origins=torch.as_tensor(
+                grid.block_origins(_blocks.decode(chunks.block_codes)),
+                dtype=self.dtype,
+                device=self.device,
+            ),
+            offsets=self._offsets,
+            kernel=self.kernel,
+            theta=self._theta,
+        )
+        # 4-5. Predict each chunk on its block's cells and fuse by the BCM.
+        if isinstance(state, CellState):
+            dxi, dlam = cell_increments(problem)
+            t0 = time.perf_counter()
+            state.fuse(rows, dxi, dlam)
+            problem.seconds["update"] += time.perf_counter() - t0
+        else:
+            for sel, dxi_w, dlam_w in block_increments(problem, state.L0):
+                t0 = time.perf_counter()
+                jitter = state.fuse(rows[sel], dxi_w, dlam_w)
+                problem.seconds["update"] += time.perf_counter() - t0
+                problem.jitter = max(problem.jitter, jitter)
+        self._n_updates += 1
+        stats = UpdateStats(
+            scan=self._n_updates - 1,
+            n_points=len(scan),
+            n_train=len(X),
+            n_blocks=chunks.n_blocks,
+            n_new_blocks=n_new,
+            n_chunks=chunks.n_chunks,
+            max_chunk=int(chunks.sizes.max()),
+            jitter=problem.jitter,
+            predict_seconds=problem.seconds["predict"],
+            update_seconds=problem.seconds["update"],
+            seconds=time.perf_counter() - t_start,
+        )
+        if stats.jitter > 0:
+            logger.info("update %d needed jitter up to %.3g", stats.scan, stats.jitter)
+        return stats
+
+    def update_many(self, scans: Iterable) -> list[UpdateStats]:
+        """Fuse a sequence of ``(points, origin)`` scans; returns the stats of each."""
+        return [self.update(p, o) for p, o in scans]
+
+    # ------------------------------------------------------------------ queries
+    def _locate(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cells = self.grid.cells_of(xyz)
+        keys = self.grid.blocks_of_cells(cells)
+        ok = _blocks.in_range(keys)
+        codes = np.full(len(xyz), -1, dtype=np.int64)
+        codes[ok] = _blocks.encode(keys[ok])
+        rows = self._index.lookup(codes)
+        return rows, self.grid.local_index(cells)
+
+    def query(self, xyz) -> Prediction:
+        """Fused posterior of the cell containing each point.
+
+        Parameters
+        ----------
+        xyz : array_like, (M, 3)
+            Query points, metres.
+
+        Returns
+        -------
+        Prediction
+            ``mean (M,)`` and ``var (M,)``; the prior (0, sigma_f²) outside predicted blocks.
+        """
+        xyz = as_points(xyz, "xyz", allow_empty=True)
+        mean = np.zeros(len(xyz))
+        var = np.full(len(xyz), self.prior_variance)
+        if self._state is None or len(xyz) == 0:
+            return Prediction(mean, var)
+        rows, local = self._locate(xyz)
+        found = rows >= 0
+        if found.any():
+            mu, s2 = self._state.cell_mean_var(rows[found], local[found])
+            mean[found] = mu.cpu().numpy()
+            var[found] = s2.cpu().numpy()
+        return Prediction(mean, var)
+
+    def occupancy(self, xyz) -> np.ndarray:
+        """Occupancy probability (M,) in [0, 1] of the cell containing each point (PLSC)."""
+        mean, var = self.query(xyz)
+        return plsc(mean, var, self.occupancy_alpha, self.occupancy_beta)
+
+    def cells(self) -> CellTable:
+        """Centres, means and variances of all predicted cells."""
+        if not self.n_blocks:
+            return CellTable(np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+        mean, var = self._block_fields()
+        xyz = self.grid.cell_centres(self.block_keys).reshape(-1, 3)
+        return CellTable(xyz, mean.reshape(-1), var.reshape(-1))
+
+    def _block_fields(self) -> tuple[np.ndarray, np.ndarray]:
+        mean, var = self._state.mean_var(np.arange(self.n_blocks))
+        return mean.cpu().numpy(), var.cpu().numpy()
+
+    def mesh(self, *, variance_threshold: float | str | None = "auto", level: float = 0.0) -> Mesh:
+        """Surface mesh: marching cubes on the fused mean at ``level`` (default 0).
+
+        Parameters
+        ----------
+        variance_threshold : float, "auto" or None
+            Cells with a larger variance are left out (the mesh ends there). "auto"
+            (default) uses :meth:`surface_variance` (far from the data the mean returns
+            to the prior mean 0, the surface level, and would give spurious surfaces);
+            None keeps every predicted cell.
+        level : float
+            Iso-value, metres.
+
+        Returns
+        -------
+        Mesh
+            ``vertices (V, 3)``, ``faces (F, 3)``, ``vertex_variance (V,)``; unpacks as a tuple.
+        """
+        if not self.n_blocks:
+            raise NotFittedError("the map holds no data yet: call update() first")
+        if isinstance(variance_threshold, str):
+            check_choice(variance_threshold, "variance_threshold", ("auto",))
+            variance_threshold = self.surface_variance()
+        elif variance_threshold is not None:
+            variance_threshold = check_positive(variance_threshold, "variance_threshold")
+        mean, var = self._block_fields()
+        return marching_cubes_blocks(
+            self.grid,
+            self.block_keys,
+            mean,
+            var,
+            level=level,
+            variance_threshold=variance_threshold,
+        )
+
+    def surface_variance(self) -> float:
+        """Default variance threshold of :meth:`mesh`: ``surface_variance_ratio`` × prior."""
+        return settings.surface_variance_ratio * self.prior_variance
+
+    def unknown_variance(self) -> float:
+        """Variance above which a cell is unknown: ``unknown_variance_ratio`` × prior."""
+        return settings.unknown_variance_ratio * self.prior_variance
+
+    # ------------------------------------------------------------------ training
+    def fit_hyperparameters(self, scans: Iterable, **options):
+        """Train the hyperparameters on scans by the sum of block log marginal likelihoods.
+
+        Must be called before any :meth:`update` (the map's state depends on them).
+
+        Parameters
+        ----------
+        scans : iterable of (points, origin)
+        **options
+            Passed to :func:`gpmap3d.training.fit_hyperparameters` (``max_blocks``,
+            ``train``, ``maxiter``, ``seed``, ``neighbourhood``, ``bounds``).
+
+        Returns
+        -------
+        HyperparameterFit
+            The fitted values and the objective history; ``self.hyperparameters`` is updated.
+        """
+        from .training import fit_hyperparameters
+
+        if self.n_blocks:
+            raise InputError(
+                "fit_hyperparameters() must come before update(): the map already holds "
+                "data predicted with the old values; call reset() first"
+            )
+        options.setdefault("seed", self.seed)
+        result = fit_hyperparameters(
+            scans,
+            kernel=self.kernel,
+            initial=self._hp,
+            grid=self.grid,
+            gap=self.gap,
+            max_points_per_gp=self.max_points_per_gp,
+            device=self.device,
+            dtype=self.dtype,
+            **options,
+        )
+        self._hp = Hyperparameters.from_any(result.hyperparameters)
+        self.reset()
+        return result
+
+    def fit_occupancy(self, xyz, labels) -> tuple[float, float]:
+        """Fit the PLSC parameters α, β to labelled points (1 = occupied) by maximum likelihood.
+
+        Returns the new ``(occupancy_alpha, occupancy_beta)``.
+        """
+        mean, var = self.query(xyz)
+        self.occupancy_alpha, self.occupancy_beta = fit_plsc(
+            mean, var, labels, alpha0=self.occupancy_alpha, beta0=self.occupancy_beta
+        )
+        return self.occupancy_alpha, self.occupancy_beta
+
+    def block_information(self, key) -> tuple[np.ndarray, np.ndarray]:
+        """Information vector ξ (m³,) and matrix Λ (m³, m³) of one block (``update="block"``)."""
+        if not isinstance(self._state, BlockState):
+            raise InputError("block_information() needs a map built with update='block'")
+        row = self._index.lookup(_blocks.encode(np.asarray(key).reshape(1, 3)))
+        if row[0] < 0:
+            raise InputError(f"block {list(key)} has not been predicted")
+        xi, lam = self._state.information(row)
+        return xi[0].cpu().numpy(), lam[0].cpu().numpy()

@@ -1,0 +1,314 @@
+"""Stationary isotropic covariance functions in torch, batched and differentiable.
+
+Every kernel here is ``k(x, x') = sigma_f**2 * c(r)`` with ``r = |x - x'|`` and a
+correlation ``c(0) = 1``. A kernel only holds its *structure*; the hyperparameter
+values are passed at call time as a mapping of scalar tensors, so the same kernel
+serves prediction (plain floats) and training (tensors with gradients).
+
+Hyperparameter names (Kim & Kim 2014, Sec. 4.3):
+
+``sigma_f``    signal standard deviation (all kernels)
+``ell_m``      length-scale of the Matérn and squared-exponential kernels, metres
+``ell_s``      support radius of the compact "sparse" kernel, metres; also the
+               radius R of the thin-plate kernel unless it is fixed
+``noise_std``  observation noise standard deviation, metres (the likelihood's, not the kernel's)
+
+Products are written ``Matern32() * Sparse()`` or as the spec string ``"matern32*sparse"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+
+import torch
+
+from ._validation import check_positive
+from .exceptions import InputError
+
+__all__ = [
+    "Hyperparameters",
+    "Kernel",
+    "Matern32",
+    "Matern52",
+    "Product",
+    "Sparse",
+    "SquaredExponential",
+    "ThinPlate",
+    "distances",
+    "make_kernel",
+]
+
+HYPERPARAMETER_NAMES = ("sigma_f", "ell_m", "ell_s", "noise_std")
+
+
+@dataclasses.dataclass(frozen=True)
+class Hyperparameters:
+    """The four hyperparameters shared by all local GPs of a map.
+
+    The defaults are the values trained on the Stanford Bunny in Kim & Kim (2014), Sec. 7.2.
+
+    Attributes
+    ----------
+    sigma_f : float
+        Signal standard deviation (metres of signed distance).
+    ell_m : float
+        Matérn / squared-exponential length-scale, metres.
+    ell_s : float
+        Support radius of the compact kernel, metres.
+    noise_std : float
+        Observation noise standard deviation, metres.
+    """
+
+    sigma_f: float = 0.1078
+    ell_m: float = 0.05894
+    ell_s: float = 0.06704
+    noise_std: float = 2.616e-4
+
+    def __post_init__(self) -> None:
+        for name in HYPERPARAMETER_NAMES:
+            object.__setattr__(self, name, check_positive(getattr(self, name), name))
+
+    @classmethod
+    def from_any(cls, value: Hyperparameters | Mapping[str, float] | None) -> Hyperparameters:
+        """Build from a mapping with (some of) the four names, or return ``value`` itself."""
+        if value is None:
+            return cls()
+        if isinstance(value, Hyperparameters):
+            return value
+        if not isinstance(value, Mapping):
+            raise InputError(f"`hyperparameters` must be a dict, got {type(value).__name__}")
+        unknown = set(value) - set(HYPERPARAMETER_NAMES)
+        if unknown:
+            raise InputError(
+                f"unknown hyperparameters {sorted(unknown)}; valid names are "
+                f"{list(HYPERPARAMETER_NAMES)}"
+            )
+        return cls(**{k: float(v) for k, v in value.items()})
+
+    def to_dict(self) -> dict[str, float]:
+        """Return the values as a plain dict."""
+        return dataclasses.asdict(self)
+
+    def tensors(self, dtype: torch.dtype, device: torch.device | str) -> dict[str, torch.Tensor]:
+        """Return the values as scalar tensors, the form kernels take."""
+        return {k: torch.tensor(v, dtype=dtype, device=device) for k, v in self.to_dict().items()}
+
+
+def distances(xa: torch.Tensor, xb: torch.Tensor) -> torch.Tensor:
+    """Euclidean distances between two batched point sets.
+
+    Parameters
+    ----------
+    xa : (..., Na, 3) tensor
+    xb : (..., Nb, 3) tensor
+        Batch dimensions broadcast.
+
+    Returns
+    -------
+    (..., Na, Nb) tensor
+        Computed from coordinate differences, not from the expansion
+        |a|² + |b|² − 2ab, which loses all digits for nearby points far from the origin.
+    """
+    return torch.cdist(xa, xb, compute_mode="donot_use_mm_for_euclid_dist")
+
+
+class Kernel:
+    """Base class: ``k(xa, xb) = sigma_f**2 * correlation(|xa - xb|)``.
+
+    Subclasses set :attr:`uses` (the length-scale names they read) and implement
+    :meth:`correlation`.
+    """
+
+    uses: tuple[str, ...] = ()
+    name: str = "kernel"
+
+    def correlation(self, r: torch.Tensor, theta: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Unit-variance correlation c(r) for distances ``r`` (any shape, metres)."""
+        raise NotImplementedError
+
+    def __call__(
+        self, xa: torch.Tensor, xb: torch.Tensor, theta: Mapping[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """Covariance (..., Na, Nb) between ``xa`` (..., Na, 3) and ``xb`` (..., Nb, 3)."""
+        return theta["sigma_f"] ** 2 * self.correlation(distances(xa, xb), theta)
+
+    def variance(self, theta: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Prior variance k(x, x) = sigma_f**2 (all kernels here have c(0) = 1)."""
+        return theta["sigma_f"] ** 2
+
+    def __mul__(self, other: Kernel) -> Product:
+        if not isinstance(other, Kernel):
+            return NotImplemented
+        return Product(self, other)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+    @property
+    def spec(self) -> str:
+        """The spec string that :func:`make_kernel` turns back into this kernel."""
+        return self.name
+
+
+class Matern32(Kernel):
+    """Matérn ν = 3/2: c(r) = (1 + √3 r/ℓ_m) exp(−√3 r/ℓ_m) (Kim & Kim 2014, Eq. 10)."""
+
+    uses = ("ell_m",)
+    name = "matern32"
+
+    def correlation(self, r, theta):
+        a = math.sqrt(3.0) * r / theta["ell_m"]
+        return (1.0 + a) * torch.exp(-a)
+
+
+class Matern52(Kernel):
+    """Matérn ν = 5/2: c(r) = (1 + √5 r/ℓ + 5r²/(3ℓ²)) exp(−√5 r/ℓ), with ℓ = ℓ_m."""
+
+    uses = ("ell_m",)
+    name = "matern52"
+
+    def correlation(self, r, theta):
+        a = math.sqrt(5.0) * r / theta["ell_m"]
+        return (1.0 + a + a * a / 3.0) * torch.exp(-a)
+
+
+class SquaredExponential(Kernel):
+    """Squared exponential: c(r) = exp(−r² / (2 ℓ_m²))."""
+
+    uses = ("ell_m",)
+    name = "se"
+
+    def correlation(self, r, theta):
+        return torch.exp(-0.5 * (r / theta["ell_m"]) ** 2)
+
+
+class Sparse(Kernel):
+    """Compactly supported kernel of Melkumyan & Ramos (Kim & Kim 2014, Eq. 11).
+
+    c(s) = (2 + cos 2πs)/3 · (1 − s) + sin(2πs)/(2π) for s = r/ℓ_s < 1, and exactly 0
+    for s ≥ 1.
+    """
+
+    uses = ("ell_s",)
+    name = "sparse"
+
+    def correlation(self, r, theta):
+        s = r / theta["ell_s"]
+        inside = s < 1.0
+        # Clamp before the trigonometry so that gradients outside the support are 0, not NaN.
+        sc = torch.where(inside, s, torch.zeros_like(s))
+        two_pi_s = 2.0 * math.pi * sc
+        c = (2.0 + torch.cos(two_pi_s)) / 3.0 * (1.0 - sc) + torch.sin(two_pi_s) / (2.0 * math.pi)
+        return torch.where(inside, c, torch.zeros_like(c))
+
+
+class ThinPlate(Kernel):
+    """Thin-plate kernel of Williams & Fitzgibbon (2006), normalised to c(0) = 1.
+
+    k(r) = 2r³ − 3Rr² + R³ for r ≤ R; here c(r) = 2(r/R)³ − 3(r/R)² + 1 and the scale is
+    ``sigma_f**2`` (``sigma_f**2 = R³`` recovers the unnormalised kernel). Beyond R the
+    cubic would grow again, so it is set to 0 there; choose R at least the largest
+    distance in the data (as the thesis does) to use it as the pure thin-plate kernel.
+
+    Parameters
+    ----------
+    radius : float, optional
+        A fixed R in metres. If None, R is the hyperparameter ``ell_s``.
+    """
+
+    name = "thinplate"
+
+    def __init__(self, radius: float | None = None) -> None:
+        self.radius = None if radius is None else check_positive(radius, "radius")
+        self.uses = () if radius is not None else ("ell_s",)
+
+    def correlation(self, r, theta):
+        radius = self.radius if self.radius is not None else theta["ell_s"]
+        s = r / radius
+        inside = s < 1.0
+        sc = torch.where(inside, s, torch.ones_like(s))
+        c = 2.0 * sc**3 - 3.0 * sc**2 + 1.0
+        return torch.where(inside, c, torch.zeros_like(c))
+
+    def __repr__(self) -> str:
+        return f"ThinPlate(radius={self.radius!r})"
+
+
+class Product(Kernel):
+    """Product of kernels: c(r) = Π c_i(r); the amplitude sigma_f is applied once."""
+
+    def __init__(self, *factors: Kernel) -> None:
+        flat: list[Kernel] = []
+        for f in factors:
+            flat.extend(f.factors if isinstance(f, Product) else [f])
+        if len(flat) < 2:
+            raise InputError("a product kernel needs at least two factors")
+        self.factors = tuple(flat)
+        self.uses = tuple(dict.fromkeys(u for f in self.factors for u in f.uses))
+
+    def correlation(self, r, theta):
+        out = self.factors[0].correlation(r, theta)
+        for f in self.factors[1:]:
+            out = out * f.correlation(r, theta)
+        return out
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return "*".join(f.name for f in self.factors)
+
+    def __repr__(self) -> str:
+        return " * ".join(repr(f) for f in self.factors)
+
+
+_ALIASES: dict[str, type[Kernel]] = {
+    "matern32": Matern32,
+    "matern": Matern32,
+    "matern3/2": Matern32,
+    "matern52": Matern52,
+    "matern5/2": Matern52,
+    "se": SquaredExponential,
+    "rbf": SquaredExponential,
+    "sqexp": SquaredExponential,
+    "squared_exponential": SquaredExponential,
+    "sparse": Sparse,
+    "compact": Sparse,
+    "thinplate": ThinPlate,
+    "thin-plate": ThinPlate,
+    "thin_plate": ThinPlate,
+    "tps": ThinPlate,
+}
+
+
+def make_kernel(spec: str | Kernel) -> Kernel:
+    """Build a kernel from a spec string such as ``"matern32*sparse"``, or pass one through.
+
+    Parameters
+    ----------
+    spec : str or Kernel
+        Factor names joined by ``*``: ``matern32``, ``matern52``, ``se``, ``sparse``,
+        ``thinplate`` (aliases: ``matern``, ``rbf``, ``compact``, ``tps``, ...).
+
+    Raises
+    ------
+    InputError
+        For an unknown name or an empty spec.
+
+    Examples
+    --------
+    >>> make_kernel("matern32*sparse").name
+    'matern32*sparse'
+    """
+    if isinstance(spec, Kernel):
+        return spec
+    if not isinstance(spec, str) or not spec.strip():
+        raise InputError(f"`kernel` must be a kernel object or a spec string, got {spec!r}")
+    factors = []
+    for part in spec.lower().replace(" ", "").split("*"):
+        if part not in _ALIASES:
+            raise InputError(
+                f"unknown kernel {part!r} in {spec!r}; known names: {sorted(set(_ALIASES))}"
+            )
+        factors.append(_ALIASES[part]())
+    return factors[0] if len(factors) == 1 else Product(*factors)

@@ -1,0 +1,300 @@
+"""Batched exact local GPs: one engine for mapping, training and object surfaces.
+
+A batch holds B independent GPs with up to n training points each. Smaller GPs are
+padded with identity rows, zero cross-covariance and zero targets, which changes
+nothing in the result (the padded rows are an independent unit-variance block).
+
+Notation (Rasmussen & Williams 2006, Alg. 2.1; Kim & Kim 2014, Eqs. 6-9):
+``X (B, n, 3)`` inputs, ``y (B, n)`` targets, ``Xq (Q, 3)`` or ``(B, Q, 3)`` test
+inputs, ``Kn = K + σ_n² I``, ``L = chol(Kn)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterator, Mapping
+
+import numpy as np
+import torch
+
+from .config import settings
+from .exceptions import NumericalError
+from .kernels import Kernel
+
+__all__ = [
+    "LocalGPs",
+    "batch_plan",
+    "cholesky_jitter",
+    "fit",
+    "log_marginal_likelihood",
+    "predict",
+    "prior_factor",
+    "whitened_information",
+]
+
+
+def cholesky_jitter(
+    A: torch.Tensor, what: str = "local GP covariance"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cholesky factors of a batch of SPD matrices, with a jitter ladder.
+
+    Each matrix is first factorised as is. Those that fail get ``d * jitter_start``
+    added to the diagonal (``d`` its mean diagonal), then ten times more, up to
+    ``d * jitter_max`` (see :mod:`gpmap3d.config`).
+
+    Parameters
+    ----------
+    A : (..., n, n) tensor
+    what : str
+        What the matrices are, for the error message.
+
+    Returns
+    -------
+    L : (..., n, n) tensor
+        Lower-triangular factors of ``A + jitter I``.
+    jitter : (...) tensor
+        The absolute jitter added to each matrix (0 where none was needed).
+
+    Raises
+    ------
+    NumericalError
+        If a matrix fails even with the largest jitter.
+    """
+    L, info = torch.linalg.cholesky_ex(A)
+    jitter = torch.zeros(A.shape[:-2], dtype=A.dtype, device=A.device)
+    if not bool((info > 0).any()):
+        return L, jitter
+    scale = (
+        torch.diagonal(A.detach(), dim1=-2, dim2=-1)
+        .mean(-1)
+        .abs()
+        .clamp_min(torch.finfo(A.dtype).tiny)
+    )
+    eye = torch.eye(A.shape[-1], dtype=A.dtype, device=A.device)
+    rel = settings.jitter_start
+    failed = info > 0
+    while rel <= settings.jitter_max * (1 + 1e-9):
+        jitter = torch.where(failed, scale * rel, jitter)
+        L, info = torch.linalg.cholesky_ex(A + jitter[..., None, None] * eye)
+        failed = info > 0
+        if not bool(failed.any()):
+            return L, jitter
+        rel *= settings.jitter_factor
+    raise NumericalError(
+        f"Cholesky factorisation of {int(failed.sum())} {what} matrices failed even with "
+        f"relative jitter {settings.jitter_max:g}. Try a larger `noise_std`, fewer "
+        "duplicate points, or a larger `gpmap3d.config.settings.jitter_max`."
+    )
+
+
+@dataclasses.dataclass
+class LocalGPs:
+    """A fitted batch of padded exact GPs.
+
+    Attributes
+    ----------
+    X : (B, n, 3) tensor
+    y : (B, n) tensor
+        Targets, 0 on padding.
+    valid : (B, n) bool tensor
+    Kn : (B, n, n) tensor
+        ``K + σ_n² I`` with identity on padding.
+    L : (B, n, n) tensor or None
+        ``chol(Kn)``; None when only :func:`whitened_information` is needed.
+    alpha : (B, n) tensor or None
+        ``Kn⁻¹ y``.
+    jitter : (B,) tensor
+        Jitter added to ``Kn`` before factorising.
+    """
+
+    X: torch.Tensor
+    y: torch.Tensor
+    valid: torch.Tensor
+    kernel: Kernel
+    theta: Mapping[str, torch.Tensor]
+    Kn: torch.Tensor
+    L: torch.Tensor | None
+    alpha: torch.Tensor | None
+    jitter: torch.Tensor
+
+    @property
+    def n_valid(self) -> torch.Tensor:
+        """(B,) number of real (non-padding) points per GP."""
+        return self.valid.sum(-1)
+
+
+def fit(
+    X: torch.Tensor,
+    y: torch.Tensor,
+    valid: torch.Tensor,
+    kernel: Kernel,
+    theta: Mapping[str, torch.Tensor],
+    *,
+    factorize: bool = True,
+) -> LocalGPs:
+    """Build and factorise the padded covariance matrices of a batch of GPs.
+
+    Parameters
+    ----------
+    X : (B, n, 3) tensor
+        Inputs; values on padding are ignored.
+    y : (B, n) tensor
+        Targets; values on padding are ignored.
+    valid : (B, n) bool tensor
+        Which entries are real points.
+    kernel, theta
+        Covariance function and its hyperparameters (``noise_std`` included).
+    factorize : bool
+        Compute ``L`` and ``alpha`` (Alg. 2.1, lines 2-3).
+    """
+    vm = valid.to(X.dtype)
+    y = y * vm
+    K = kernel(X, X, theta) * (vm[:, :, None] * vm[:, None, :])  # (B, n, n)
+    noise = theta["noise_std"] ** 2
+    diag = torch.where(valid, noise, torch.ones_like(vm))
+    Kn = K + torch.diag_embed(diag)
+    if not factorize:
+        return LocalGPs(X, y, valid, kernel, theta, Kn, None, None, torch.zeros_like(vm[:, 0]))
+    # Alg. 2.1 line 2 -> L = cholesky(K + σ² I)
+    L, jitter = cholesky_jitter(Kn)
+    # Alg. 2.1 line 3 -> alpha = L^T \ (L \ y)
+    alpha = torch.cholesky_solve(y[..., None], L)[..., 0]
+    return LocalGPs(X, y, valid, kernel, theta, Kn, L, alpha, jitter)
+
+
+def _cross(gps: LocalGPs, Xq: torch.Tensor) -> torch.Tensor:
+    """Cross-covariance (B, n, Q) between training inputs and test inputs, 0 on padding."""
+    Ks = gps.kernel(gps.X, Xq if Xq.dim() == 3 else Xq[None], gps.theta)
+    return Ks * gps.valid.to(Ks.dtype)[:, :, None]
+
+
+def predict(
+    gps: LocalGPs, Xq: torch.Tensor, *, full_cov: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Posterior mean and variance (independent) or covariance (dependent prediction).
+
+    Parameters
+    ----------
+    gps : LocalGPs
+        Fitted with ``factorize=True``.
+    Xq : (Q, 3) or (B, Q, 3) tensor
+        Test inputs, shared by all GPs or one set per GP.
+    full_cov : bool
+        Return the full (B, Q, Q) covariance (Kim & Kim's *dependent* prediction,
+        Eq. 7) instead of the (B, Q) variances (Eq. 9).
+
+    Returns
+    -------
+    mean : (B, Q) tensor
+    var : (B, Q) tensor, or cov : (B, Q, Q) tensor
+        Variances are clamped to ``[variance_floor * k0, k0]``.
+    """
+    Ks = _cross(gps, Xq)  # (B, n, Q)
+    # Alg. 2.1 line 4 -> mean = K*^T alpha
+    mean = torch.einsum("bnq,bn->bq", Ks, gps.alpha)
+    # Alg. 2.1 line 5 -> v = L \ K*
+    V = torch.linalg.solve_triangular(gps.L, Ks, upper=False)  # (B, n, Q)
+    k0 = gps.kernel.variance(gps.theta)
+    floor = settings.variance_floor * k0
+    if full_cov:
+        Xqb = Xq if Xq.dim() == 3 else Xq[None]
+        Kss = gps.kernel(Xqb, Xqb, gps.theta)
+        cov = Kss - V.transpose(-1, -2) @ V
+        d = torch.diagonal(cov, dim1=-2, dim2=-1)
+        return mean, cov + torch.diag_embed(d.clamp(floor, k0) - d)
+    # Alg. 2.1 line 6 -> var = k** - v^T v, clamped against round-off
+    var = (k0 - (V * V).sum(1)).clamp(floor, k0)
+    return mean, var
+
+
+def log_marginal_likelihood(gps: LocalGPs) -> torch.Tensor:
+    """Log marginal likelihood (B,) of each GP (Kim & Kim 2014, Eq. 12).
+
+    Padding contributes nothing: its quadratic and log-determinant terms are 0 and the
+    normalising constant counts real points only.
+    """
+    quad = (gps.y * gps.alpha).sum(-1)
+    logdet = torch.log(torch.diagonal(gps.L, dim1=-2, dim2=-1)).sum(-1)
+    return -0.5 * quad - logdet - 0.5 * gps.n_valid.to(quad.dtype) * math.log(2 * math.pi)
+
+
+def prior_factor(
+    kernel: Kernel, theta: Mapping[str, torch.Tensor], Xq: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cholesky factor ``L0`` (Q, Q) of the prior covariance K** of the test cells.
+
+    Returns ``(L0, jitter)``; the jitter is a 0-d tensor.
+    """
+    Kss = kernel(Xq[None], Xq[None], theta)[0]
+    L0, jitter = cholesky_jitter(Kss[None], what="prior cell covariance")
+    return L0[0], jitter[0]
+
+
+def whitened_information(
+    gps: LocalGPs, Xq: torch.Tensor, L0: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Information that each GP adds to its block, in the prior-whitened basis.
+
+    The BCM block update (Kim & Kim 2014, Eqs. 17-18) adds ``Σ_t⁻¹ μ_t`` and
+    ``Σ_t⁻¹ − K**⁻¹`` to the information vector and matrix. With ``K** = L0 L0ᵀ``,
+    ``U = L0⁻¹ K*ᵀ`` (Q, n) and ``S = Kn − UᵀU`` (n, n), the Woodbury identity gives
+    exactly
+
+        L0ᵀ (Σ_t⁻¹ − K**⁻¹) L0 = U S⁻¹ Uᵀ,      L0ᵀ Σ_t⁻¹ μ_t = U S⁻¹ y,
+
+    so neither Σ_t nor K**⁻¹ is ever formed: Σ_t⁻¹ − K**⁻¹ would be the difference of
+    two huge, nearly singular matrices, while ``U S⁻¹ Uᵀ`` is PSD by construction and
+    costs O(Q² n) instead of O(Q³). ``S`` is the covariance of y given the cell values.
+
+    Parameters
+    ----------
+    gps : LocalGPs
+        May be fitted with ``factorize=False``.
+    Xq : (Q, 3) tensor
+        Test cells, the same for every GP of the batch (coordinates relative to the block).
+    L0 : (Q, Q) tensor
+        From :func:`prior_factor` on the same ``Xq``.
+
+    Returns
+    -------
+    Ut : (B, Q, n) tensor
+        ``U Ls⁻ᵀ`` with ``S = Ls Lsᵀ``, so the matrix increment is ``Ut Utᵀ``.
+    xi : (B, Q) tensor
+        The information-vector increment ``U S⁻¹ y``.
+    jitter : (B,) tensor
+        Jitter added to S.
+    """
+    Ks = _cross(gps, Xq)  # (B, n, Q)
+    U_T = torch.linalg.solve_triangular(L0, Ks.transpose(-1, -2), upper=False)  # (B, Q, n)
+    S = gps.Kn - U_T.transpose(-1, -2) @ U_T  # (B, n, n)
+    S = 0.5 * (S + S.transpose(-1, -2))
+    Ls, jitter = cholesky_jitter(S, what="conditional training covariance")
+    Ut = torch.linalg.solve_triangular(Ls, U_T.transpose(-1, -2), upper=False).transpose(-1, -2)
+    z = torch.linalg.solve_triangular(Ls, gps.y[..., None], upper=False)  # (B, n, 1)
+    xi = (Ut @ z)[..., 0]
+    return Ut, xi, jitter
+
+
+def batch_plan(sizes: np.ndarray, bytes_per_chunk) -> Iterator[np.ndarray]:
+    """Group chunks into batches of similar size under the memory budget.
+
+    Parameters
+    ----------
+    sizes : (C,) int
+        Points per chunk.
+    bytes_per_chunk : callable
+        ``bytes_per_chunk(n)``: memory of one chunk padded to n points.
+
+    Yields
+    ------
+    (b,) int64 ndarray
+        Chunk indices of one batch, largest first; the batch pads to its first size.
+    """
+    order = np.argsort(-np.asarray(sizes), kind="stable")
+    i = 0
+    while i < len(order):
+        n = int(sizes[order[i]])
+        b = max(1, int(settings.batch_bytes // max(bytes_per_chunk(n), 1)))
+        yield order[i : i + b]
+        i += b

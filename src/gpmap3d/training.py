@@ -1,0 +1,255 @@
+"""Hyperparameter training by the sum of block log marginal likelihoods (Kim & Kim 2014, Eq. 13).
+
+Each scan's training points are grouped by block (the paper's ``y^i``; or by extended
+block), each group is split into chunks of at most ``max_points_per_gp`` exactly as
+the map does, and the sum of the chunks' log marginal likelihoods over a random,
+seeded subset of blocks is maximised with L-BFGS-B. Positivity is a constraint by
+construction: the optimiser works on log-values, inside bounds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+import scipy.optimize
+import torch
+
+from . import blocks as _blocks
+from . import localgp
+from ._validation import check_choice, check_int
+from .blocks import BlockGrid
+from .exceptions import ConvergenceWarning, InputError
+from .kernels import HYPERPARAMETER_NAMES, Hyperparameters, Kernel
+from .scans import Scan, training_data
+
+__all__ = ["HyperparameterFit", "fit_hyperparameters", "prepare_scans"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class HyperparameterFit:
+    """Result of :func:`fit_hyperparameters`.
+
+    Attributes
+    ----------
+    hyperparameters : dict
+        Fitted values of all four hyperparameters.
+    initial : dict
+        Starting values.
+    history : list of float
+        Sum of block log marginal likelihoods after each L-BFGS iteration (the first
+        entry is at the start).
+    trained : tuple of str
+        Names that were optimised (the others were held fixed).
+    n_blocks, n_gps, n_points : int
+        Size of the training subset.
+    success : bool
+    message : str
+        From the optimiser.
+    seconds : float
+    """
+
+    hyperparameters: dict
+    initial: dict
+    history: list
+    trained: tuple
+    n_blocks: int
+    n_gps: int
+    n_points: int
+    success: bool
+    message: str
+    seconds: float
+
+
+def prepare_scans(scans: Iterable, gap: float) -> list[Scan]:
+    """Validate a sequence of ``(points, origin)`` pairs or :class:`Scan` objects."""
+    out = []
+    for i, s in enumerate(scans):
+        if isinstance(s, Scan):
+            out.append(s)
+            continue
+        try:
+            points, origin = s
+        except (TypeError, ValueError):
+            raise InputError(f"scan {i} must be a (points, origin) pair") from None
+        try:
+            out.append(Scan.from_arrays(points, origin, gap=gap))
+        except InputError as exc:
+            raise InputError(f"scan {i}: {exc}") from None
+    if not out:
+        raise InputError("no scans given")
+    return out
+
+
+def _training_gps(
+    scans: Sequence[Scan],
+    grid: BlockGrid,
+    gap: float,
+    cap: int | None,
+    max_blocks: int,
+    neighbourhood: str,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Padded inputs (G, n, 3) relative to their block, targets (G, n), mask, block count."""
+    xs, ys, blocks_of_gp = [], [], []
+    n_terms = 0
+    for _s_i, scan in enumerate(scans):
+        X, y = training_data(scan, gap)
+        pb = grid.blocks_of_cells(grid.cells_of(X))
+        if neighbourhood == "block":
+            codes, members = _blocks.encode(pb), np.arange(len(X))
+        else:
+            codes, members = _blocks.extended_members(pb)
+        chunks = _blocks.make_chunks(codes, members, cap, rng)
+        origins = grid.block_origins(_blocks.decode(chunks.block_codes))
+        for c in range(chunks.n_chunks):
+            idx = chunks.members[c, : chunks.sizes[c]]
+            b = chunks.chunk_block[c]
+            xs.append(X[idx] - origins[b])
+            ys.append(y[idx])
+            blocks_of_gp.append(n_terms + b)
+        n_terms += chunks.n_blocks
+    # A random subset of (scan, block) terms, with all their chunks.
+    chosen = rng.permutation(n_terms)[:max_blocks]
+    keep = np.isin(np.asarray(blocks_of_gp), chosen)
+    xs = [x for x, k in zip(xs, keep, strict=True) if k]
+    ys = [v for v, k in zip(ys, keep, strict=True) if k]
+    n = max(len(v) for v in ys)
+    Xp = np.zeros((len(xs), n, 3))
+    yp = np.zeros((len(xs), n))
+    valid = np.zeros((len(xs), n), dtype=bool)
+    for i, (x, v) in enumerate(zip(xs, ys, strict=True)):
+        Xp[i, : len(v)], yp[i, : len(v)], valid[i, : len(v)] = x, v, True
+    return Xp, yp, valid, len(chosen)
+
+
+def fit_hyperparameters(
+    scans: Iterable,
+    *,
+    kernel: Kernel,
+    initial: Hyperparameters,
+    grid: BlockGrid,
+    gap: float,
+    max_points_per_gp: int | None = 100,
+    max_blocks: int = 256,
+    train: Sequence[str] | None = None,
+    neighbourhood: str = "block",
+    bounds: dict | None = None,
+    maxiter: int = 100,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    dtype: torch.dtype = torch.float64,
+) -> HyperparameterFit:
+    """Maximise the sum of block log marginal likelihoods over a random subset of blocks.
+
+    Parameters
+    ----------
+    scans : iterable of (points, origin)
+    kernel : Kernel
+    initial : Hyperparameters
+        Starting point; the names not trained keep these values.
+    grid : BlockGrid
+    gap : float
+    max_points_per_gp : int or None
+        Chunk cap, as in the map.
+    max_blocks : int
+        Size of the random subset of (scan, block) terms.
+    train : sequence of str, optional
+        Names to optimise; default ``sigma_f``, the kernel's length-scales and ``noise_std``.
+    neighbourhood : {"block", "extended"}
+        Group points by their own block (the paper's Eq. 13) or by extended block.
+    bounds : dict, optional
+        ``{name: (low, high)}`` in natural units; default ``initial / 1000 .. initial * 1000``.
+    maxiter : int
+        L-BFGS-B iterations.
+    seed : int
+        Seeds the chunking and the block subset.
+
+    Returns
+    -------
+    HyperparameterFit
+    """
+    t0 = time.perf_counter()
+    neighbourhood = check_choice(neighbourhood, "neighbourhood", ("block", "extended"))
+    max_blocks = check_int(max_blocks, "max_blocks")
+    maxiter = check_int(maxiter, "maxiter")
+    train = tuple(train) if train is not None else ("sigma_f", *kernel.uses, "noise_std")
+    unknown = set(train) - set(HYPERPARAMETER_NAMES)
+    if unknown or not train:
+        raise InputError(
+            f"`train` must name some of {list(HYPERPARAMETER_NAMES)}, got {list(train)}"
+        )
+    scans = prepare_scans(scans, gap)
+    rng = np.random.default_rng(seed)
+    Xp, yp, valid, n_blocks = _training_gps(
+        scans, grid, gap, max_points_per_gp, max_blocks, neighbourhood, rng
+    )
+    X = torch.as_tensor(Xp, dtype=dtype, device=device)
+    y = torch.as_tensor(yp, dtype=dtype, device=device)
+    mask = torch.as_tensor(valid, device=device)
+    n_points = int(valid.sum())
+    init = initial.to_dict()
+    bounds = dict(bounds or {})
+    log_bounds = []
+    for name in train:
+        lo, hi = bounds.get(name, (init[name] / 1e3, init[name] * 1e3))
+        if not 0 < lo < hi:
+            raise InputError(f"bounds for {name!r} must satisfy 0 < low < high, got {(lo, hi)}")
+        log_bounds.append((np.log(lo), np.log(hi)))
+    fixed = {
+        k: torch.tensor(v, dtype=dtype, device=device) for k, v in init.items() if k not in train
+    }
+
+    def objective(z: np.ndarray) -> tuple[float, np.ndarray]:
+        zt = torch.tensor(z, dtype=dtype, device=device, requires_grad=True)
+        theta = dict(fixed)
+        theta.update({name: torch.exp(zt[i]) for i, name in enumerate(train)})
+        gps = localgp.fit(X, y, mask, kernel, theta)
+        lml = localgp.log_marginal_likelihood(gps).sum()
+        # Minimise the negative LML per point so the scale does not depend on the data size.
+        loss = -lml / n_points
+        (grad,) = torch.autograd.grad(loss, zt)
+        return float(loss), grad.cpu().numpy().astype(np.float64)
+
+    z0 = np.log([init[name] for name in train])
+    history = [-objective(z0)[0] * n_points]
+
+    def callback(intermediate_result) -> None:
+        history.append(-float(intermediate_result.fun) * n_points)
+
+    res = scipy.optimize.minimize(
+        objective,
+        z0,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=log_bounds,
+        callback=callback,
+        options={"maxiter": maxiter},
+    )
+    fitted = dict(init)
+    fitted.update({name: float(np.exp(res.x[i])) for i, name in enumerate(train)})
+    if not res.success:
+        import warnings
+
+        warnings.warn(
+            f"hyperparameter training did not converge: {res.message}",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+    return HyperparameterFit(
+        hyperparameters=fitted,
+        initial=init,
+        history=history,
+        trained=train,
+        n_blocks=n_blocks,
+        n_gps=len(Xp),
+        n_points=n_points,
+        success=bool(res.success),
+        message=str(res.message),
+        seconds=time.perf_counter() - t0,
+    )

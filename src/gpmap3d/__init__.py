@@ -8,7 +8,7 @@ Kim & Kim 2014).
 
 from . import config, kernels
 from ._version import __version__
-from .exceptions import FileFormatError, InputError, NumericalError
+from .exceptions import FileFormatError, InputError, NotFittedError, NumericalError
 from .gpmap import CellTable, GPMap, Prediction, UpdateStats
 from .kernels import Hyperparameters, make_kernel
 from .surface import Mesh
@@ -20,6 +20,7 @@ __all__ = [
     "Hyperparameters",
     "InputError",
     "Mesh",
+    "NotFittedError",
     "NumericalError",
     "Prediction",
     "UpdateStats",

@@ -41,7 +41,9 @@ def _cap(value: str):
     return n
 
 
-def _map_options(p: argparse.ArgumentParser, *, resolution: float, block_size: float) -> None:
+def _map_options(
+    p: argparse.ArgumentParser, *, resolution: float, block_size: float, cap: int | None = 100
+) -> None:
     g = p.add_argument_group("map parameters")
     g.add_argument(
         "--resolution",
@@ -78,7 +80,7 @@ def _map_options(p: argparse.ArgumentParser, *, resolution: float, block_size: f
     g.add_argument(
         "--max-points-per-gp",
         type=_cap,
-        default=100,
+        default=cap,
         help="largest local GP, or 'none' (default %(default)s)",
     )
     g.add_argument(
@@ -121,7 +123,9 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--noise", type=float, default=2e-4, help="range noise std, m (default %(default)s)"
     )
-    _map_options(demo, resolution=0.002, block_size=0.02)
+    # The demo maps whole extended blocks: on this scene random 100-point chunks fused by
+    # the BCM leave ghost surfaces in free space at the same cost (see README).
+    _map_options(demo, resolution=0.002, block_size=0.02, cap=None)
     mp = sub.add_parser(
         "map",
         help="map scan files",

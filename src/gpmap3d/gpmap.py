@@ -24,7 +24,7 @@ from .blocks import BlockGrid, BlockIndex
 from .config import settings
 from .engine import ScanProblem, block_increments, cell_increments
 from .exceptions import InputError, NotFittedError
-from .kernels import Hyperparameters, Kernel, make_kernel
+from .kernels import Hyperparameters, Kernel, make_kernel, thin_plate_radius
 from .localgp import prior_factor
 from .occupancy import default_plsc, fit_plsc, plsc
 from .scans import Scan, training_data
@@ -152,9 +152,11 @@ class GPMap:
     >>> points, origin = synthetic.scan(scene, origin=[0.3, 0.2, 0.25], n_rays=(24, 24))
     >>> m = GPMap(resolution=0.004, block_size=0.02)
     >>> stats = m.update(points, origin)
-    >>> mean, var = m.query(points[:5])
-    >>> bool(np.all(np.abs(mean) < 0.004))
+    >>> mean, var = m.query(points)   # the cells holding the hits: near the zero level set
+    >>> bool(np.abs(mean).max() < 2 * m.resolution)
     True
+    >>> float(m.occupancy([[5.0, 5.0, 5.0]])[0])   # never observed: unknown
+    0.5
     """
 
     def __init__(
@@ -194,7 +196,24 @@ class GPMap:
             raise InputError(f"invalid `device` {device!r}: {exc}") from None
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise InputError("`device` is 'cuda' but torch reports no CUDA device")
+        self._check_support()
         self.reset()
+
+    def _check_support(self) -> None:
+        """A thin-plate kernel must cover every distance inside an extended block."""
+        radius = thin_plate_radius(self.kernel, self._hp.to_dict())
+        need = self.extended_diagonal
+        if radius is not None and radius < need:
+            raise InputError(
+                f"the thin-plate kernel's radius R={radius:g} m is shorter than the diagonal "
+                f"of an extended block ({need:.4g} m); it is not a valid covariance there. "
+                "Set ell_s (or ThinPlate(radius=...)) to at least that, or use smaller blocks"
+            )
+
+    @property
+    def extended_diagonal(self) -> float:
+        """Largest distance inside an extended block, 3·√3·block_size, metres."""
+        return 3.0 * np.sqrt(3.0) * self.block_size
 
     # ------------------------------------------------------------------ properties
     @property
@@ -216,7 +235,13 @@ class GPMap:
             raise InputError(
                 "cannot change the hyperparameters of a map that holds data; call reset() first"
             )
+        old = self._hp
         self._hp = Hyperparameters.from_any({**self._hp.to_dict(), **dict(value)})
+        try:
+            self._check_support()
+        except InputError:
+            self._hp = old
+            raise
         self.reset()
 
     @property

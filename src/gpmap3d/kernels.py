@@ -209,8 +209,11 @@ class ThinPlate(Kernel):
 
     k(r) = 2r³ − 3Rr² + R³ for r ≤ R; here c(r) = 2(r/R)³ − 3(r/R)² + 1 and the scale is
     ``sigma_f**2`` (``sigma_f**2 = R³`` recovers the unnormalised kernel). Beyond R the
-    cubic would grow again, so it is set to 0 there; choose R at least the largest
-    distance in the data (as the thesis does) to use it as the pure thin-plate kernel.
+    cubic would grow again, so it is set to 0 there, but that truncation is not positive
+    semi-definite in 3-D: R must be at least the largest distance in the data (as the
+    thesis chooses it), which :class:`~gpmap3d.GPMap` enforces. Even then the kernel is
+    only conditionally positive definite (tiny negative eigenvalues, about 1e-5 of the
+    largest, that the noise term absorbs).
 
     Parameters
     ----------
@@ -279,6 +282,15 @@ _ALIASES: dict[str, type[Kernel]] = {
     "thin_plate": ThinPlate,
     "tps": ThinPlate,
 }
+
+
+def thin_plate_radius(kernel: Kernel, theta: Mapping[str, float]) -> float | None:
+    """The radius R of a thin-plate factor of ``kernel`` (None if it has none)."""
+    factors = kernel.factors if isinstance(kernel, Product) else (kernel,)
+    for f in factors:
+        if isinstance(f, ThinPlate):
+            return f.radius if f.radius is not None else float(theta["ell_s"])
+    return None
 
 
 def make_kernel(spec: str | Kernel) -> Kernel:

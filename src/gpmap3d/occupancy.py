@@ -22,15 +22,14 @@ def plsc(mean: np.ndarray, var: np.ndarray, alpha: float, beta: float) -> np.nda
 
 
 def default_plsc(resolution: float) -> tuple[float, float]:
-    """Defaults ``α = 10 / resolution``, ``β = α · resolution / 2``.
+    """Defaults ``α = 10 / resolution``, ``β = 0``.
 
-    With them p = 0.5 where the mean signed distance is −resolution/2, i.e. a cell is
-    called occupied when the surface passes through it or it lies inside; the
-    transition is about resolution/10 wide for a certain cell, and a cell at the prior
-    gets p ≈ 0.5.
+    With β = 0, p = 0.5 exactly on the zero level set and at the prior (mean 0), so an
+    unknown cell is never called occupied (p > 0.5); for a cell with σ ≫ resolution/10
+    it is ≈ Φ(μ/σ), the posterior probability that the cell centre is inside. Fit α and
+    β to labelled points (:func:`fit_plsc`) to match another labelling convention.
     """
-    alpha = 10.0 / resolution
-    return alpha, alpha * resolution / 2.0
+    return 10.0 / resolution, 0.0
 
 
 def fit_plsc(

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+import warnings
 from collections.abc import Iterable, Sequence
 
 import numpy as np
@@ -23,10 +24,10 @@ from . import localgp
 from ._validation import check_choice, check_int
 from .blocks import BlockGrid
 from .exceptions import ConvergenceWarning, InputError
-from .kernels import HYPERPARAMETER_NAMES, Hyperparameters, Kernel
+from .kernels import HYPERPARAMETER_NAMES, Hyperparameters, Kernel, thin_plate_radius
 from .scans import Scan, training_data
 
-__all__ = ["HyperparameterFit", "fit_hyperparameters", "prepare_scans"]
+__all__ = ["HyperparameterFit", "fit_hyperparameters", "maximise_lml", "prepare_scans"]
 
 logger = logging.getLogger(__name__)
 
@@ -164,7 +165,8 @@ def fit_hyperparameters(
     neighbourhood : {"block", "extended"}
         Group points by their own block (the paper's Eq. 13) or by extended block.
     bounds : dict, optional
-        ``{name: (low, high)}`` in natural units; default ``initial / 1000 .. initial * 1000``.
+        ``{name: (low, high)}`` in natural units; default ``initial / 1000 .. initial * 1000``
+        (and, for a thin-plate ``ell_s``, at least the extended-block diagonal).
     maxiter : int
         L-BFGS-B iterations.
     seed : int
@@ -177,6 +179,63 @@ def fit_hyperparameters(
     t0 = time.perf_counter()
     neighbourhood = check_choice(neighbourhood, "neighbourhood", ("block", "extended"))
     max_blocks = check_int(max_blocks, "max_blocks")
+    scans = prepare_scans(scans, gap)
+    rng = np.random.default_rng(seed)
+    Xp, yp, valid, n_blocks = _training_gps(
+        scans, grid, gap, max_points_per_gp, max_blocks, neighbourhood, rng
+    )
+    bounds = dict(bounds or {})
+    if "ell_s" not in bounds and thin_plate_radius(kernel, {"ell_s": 1.0}) is not None:
+        # A thin-plate R must cover an extended block to stay a valid covariance.
+        lo = max(initial.ell_s / 1e3, 3.0 * np.sqrt(3.0) * grid.block_size)
+        bounds["ell_s"] = (lo, max(initial.ell_s * 1e3, 2 * lo))
+    fit = maximise_lml(
+        Xp,
+        yp,
+        valid,
+        kernel=kernel,
+        initial=initial,
+        train=train,
+        bounds=bounds,
+        maxiter=maxiter,
+        device=device,
+        dtype=dtype,
+    )
+    return dataclasses.replace(fit, n_blocks=n_blocks, seconds=time.perf_counter() - t0)
+
+
+def maximise_lml(
+    X: np.ndarray,
+    y: np.ndarray,
+    valid: np.ndarray,
+    *,
+    kernel: Kernel,
+    initial: Hyperparameters,
+    train: Sequence[str] | None = None,
+    bounds: dict | None = None,
+    maxiter: int = 100,
+    device: str | torch.device = "cpu",
+    dtype: torch.dtype = torch.float64,
+) -> HyperparameterFit:
+    """Maximise the summed log marginal likelihood of a padded batch of independent GPs.
+
+    Parameters
+    ----------
+    X : (G, n, 3) array
+        Inputs of each GP, padded.
+    y : (G, n) array
+        Targets.
+    valid : (G, n) bool array
+        Real points.
+    kernel, initial, train, bounds, maxiter
+        As in :func:`fit_hyperparameters`.
+
+    Returns
+    -------
+    HyperparameterFit
+        ``n_blocks`` is the number of GPs here.
+    """
+    t0 = time.perf_counter()
     maxiter = check_int(maxiter, "maxiter")
     train = tuple(train) if train is not None else ("sigma_f", *kernel.uses, "noise_std")
     unknown = set(train) - set(HYPERPARAMETER_NAMES)
@@ -184,15 +243,12 @@ def fit_hyperparameters(
         raise InputError(
             f"`train` must name some of {list(HYPERPARAMETER_NAMES)}, got {list(train)}"
         )
-    scans = prepare_scans(scans, gap)
-    rng = np.random.default_rng(seed)
-    Xp, yp, valid, n_blocks = _training_gps(
-        scans, grid, gap, max_points_per_gp, max_blocks, neighbourhood, rng
-    )
-    X = torch.as_tensor(Xp, dtype=dtype, device=device)
-    y = torch.as_tensor(yp, dtype=dtype, device=device)
+    Xt = torch.as_tensor(X, dtype=dtype, device=device)
+    yt = torch.as_tensor(y, dtype=dtype, device=device)
     mask = torch.as_tensor(valid, device=device)
-    n_points = int(valid.sum())
+    n_points = int(np.asarray(valid).sum())
+    if n_points == 0:
+        raise InputError("no training points")
     init = initial.to_dict()
     bounds = dict(bounds or {})
     log_bounds = []
@@ -209,14 +265,14 @@ def fit_hyperparameters(
         zt = torch.tensor(z, dtype=dtype, device=device, requires_grad=True)
         theta = dict(fixed)
         theta.update({name: torch.exp(zt[i]) for i, name in enumerate(train)})
-        gps = localgp.fit(X, y, mask, kernel, theta)
+        gps = localgp.fit(Xt, yt, mask, kernel, theta)
         lml = localgp.log_marginal_likelihood(gps).sum()
         # Minimise the negative LML per point so the scale does not depend on the data size.
         loss = -lml / n_points
         (grad,) = torch.autograd.grad(loss, zt)
-        return float(loss), grad.cpu().numpy().astype(np.float64)
+        return float(loss.detach()), grad.cpu().numpy().astype(np.float64)
 
-    z0 = np.log([init[name] for name in train])
+    z0 = np.clip(np.log([init[name] for name in train]), *np.array(log_bounds).T)
     history = [-objective(z0)[0] * n_points]
 
     def callback(intermediate_result) -> None:
@@ -234,8 +290,6 @@ def fit_hyperparameters(
     fitted = dict(init)
     fitted.update({name: float(np.exp(res.x[i])) for i, name in enumerate(train)})
     if not res.success:
-        import warnings
-
         warnings.warn(
             f"hyperparameter training did not converge: {res.message}",
             ConvergenceWarning,
@@ -246,8 +300,8 @@ def fit_hyperparameters(
         initial=init,
         history=history,
         trained=train,
-        n_blocks=n_blocks,
-        n_gps=len(Xp),
+        n_blocks=len(X),
+        n_gps=len(X),
         n_points=n_points,
         success=bool(res.success),
         message=str(res.message),

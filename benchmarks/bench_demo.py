@@ -76,7 +76,8 @@ def main(argv=None) -> int:
     octo = statistics.median(r["seconds"] for r in runs["OctoMap insert"])
     rows = []
     print(
-        f"| configuration | median s (of {args.repeats}) | runs | / OctoMap | mesh median / max error |"
+        f"| configuration | median s (of {args.repeats}) | runs | / OctoMap "
+        "| mesh error median / max |"
     )
     print("|---|---|---|---|---|")
     for name, rs in runs.items():

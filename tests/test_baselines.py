@@ -4,7 +4,7 @@ import pytest
 from gpmap3d import InputError
 
 pytest.importorskip("pyoctomap", reason="the OctoMap baseline needs the 'octomap' extra")
-from gpmap3d.baselines import OctoMapBaseline  # noqa: E402
+from gpmap3d.baselines import OctoMapBaseline
 
 
 def test_octomap_baseline_marks_hits_occupied_and_rays_free(scene):

@@ -9,6 +9,16 @@ from gpmap3d.datasets import synthetic
 from gpmap3d.io import read_occupancy, read_points
 
 
+def assert_closed_around_each_shape(path):
+    """The demo mesh has one watertight part per shape; returns |signed distance| per vertex."""
+    scene = synthetic.demo_scene()
+    mesh = trimesh.load(path, process=False)
+    parts = [p for p in mesh.split(only_watertight=False) if len(p.faces) > 50]
+    assert len(parts) == 3 and all(p.is_watertight for p in parts)
+    assert sorted(int(np.bincount(scene.which(p.vertices)).argmax()) for p in parts) == [0, 1, 2]
+    return np.abs(scene.signed_distance(mesh.vertices))
+
+
 def test_version_and_config(capsys):
     with pytest.raises(SystemExit) as e:
         main(["--version"])
@@ -47,13 +57,7 @@ def test_demo_writes_all_outputs_and_a_closed_accurate_mesh(tmp_path, capsys):
     assert summary["scans"] == 6 and summary["cells"] == summary["blocks"] * 125
     grid = read_occupancy(out / "occupancy.npz")
     assert len(grid["xyz"]) == summary["cells"] and ((grid["occupancy"] > 0.5).sum() > 0)
-    # The mesh closes around each of the three shapes, near the true surface.
-    scene = synthetic.demo_scene()
-    mesh = trimesh.load(out / "mesh.ply", process=False)
-    parts = [p for p in mesh.split(only_watertight=False) if len(p.faces) > 50]
-    assert len(parts) == 3 and all(p.is_watertight for p in parts)
-    assert sorted(int(np.bincount(scene.which(p.vertices)).argmax()) for p in parts) == [0, 1, 2]
-    err = np.abs(scene.signed_distance(mesh.vertices))
+    err = assert_closed_around_each_shape(out / "mesh.ply")
     assert np.percentile(err, 95) < 0.004 and err.max() < 3 * 0.004
 
 
@@ -147,10 +151,5 @@ def test_default_demo_meets_its_acceptance_criteria(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     res = summary["config"]["resolution"]
     assert summary["total_seconds"] < 120
-    scene = synthetic.demo_scene()
-    mesh = trimesh.load(out / "mesh.ply", process=False)
-    parts = [p for p in mesh.split(only_watertight=False) if len(p.faces) > 50]
-    assert len(parts) == 3 and all(p.is_watertight for p in parts)
-    assert sorted(int(np.bincount(scene.which(p.vertices)).argmax()) for p in parts) == [0, 1, 2]
-    err = np.abs(scene.signed_distance(mesh.vertices))
+    err = assert_closed_around_each_shape(out / "mesh.ply")
     assert err.max() < 2 * res and summary["mesh_error_m"]["max"] == pytest.approx(err.max())

@@ -207,7 +207,7 @@ def _demo(args) -> int:
     import numpy as np
 
     from .datasets import synthetic
-    from .io import read_occupancy  # noqa: F401  (import check of the I/O stack)
+    from .io.points import read_points
     from .outputs import write_json
 
     scene = synthetic.demo_scene()
@@ -220,8 +220,6 @@ def _demo(args) -> int:
     )
     summary = _run(args, scans, {"scene": "built-in demo scene (sphere, box, cylinder)"})
     # The scene is analytic, so the mesh can be checked against the true surface.
-    from .io.points import read_points
-
     verts = (
         read_points(f"{args.out}/mesh.ply").points if summary["mesh_vertices"] else np.zeros((0, 3))
     )

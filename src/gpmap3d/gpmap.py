@@ -335,8 +335,6 @@ class GPMap:
         # 3. Local GPs: split large extended blocks at random into chunks.
         chunks = _blocks.make_chunks(targets, members, self.max_points_per_gp, self._rng)
         state = self._get_state()
-        rows, n_new = self._index.insert(chunks.block_codes)
-        state.extend(n_new)
         problem = ScanProblem(
             X=torch.as_tensor(X, dtype=self.dtype, device=self.device),
             y=torch.as_tensor(y, dtype=self.dtype, device=self.device),
@@ -350,13 +348,18 @@ class GPMap:
             kernel=self.kernel,
             theta=self._theta,
         )
-        # 4-5. Predict each chunk on its block's cells and fuse by the BCM.
+        # 4-5. Predict each chunk on its block's cells and fuse by the BCM. Cell updates
+        # touch the map only once every prediction succeeded.
         if isinstance(state, CellState):
             dxi, dlam = cell_increments(problem)
             t0 = time.perf_counter()
+            rows, n_new = self._index.insert(chunks.block_codes)
+            state.extend(n_new)
             state.fuse(rows, dxi, dlam)
             problem.seconds["update"] += time.perf_counter() - t0
         else:
+            rows, n_new = self._index.insert(chunks.block_codes)
+            state.extend(n_new)
             for sel, dxi_w, dlam_w in block_increments(problem, state.L0):
                 t0 = time.perf_counter()
                 jitter = state.fuse(rows[sel], dxi_w, dlam_w)

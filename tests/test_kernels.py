@@ -106,3 +106,19 @@ def test_hyperparameters_validation():
         Hyperparameters.from_any({"sigma": 1.0})
     with pytest.raises(InputError, match="noise_std"):
         Hyperparameters.from_any({"noise_std": float("nan")})
+
+
+@pytest.mark.parametrize("spec", SPECS)
+def test_in_place_fast_path_equals_differentiable_path(spec, rng):
+    A, B = rng.uniform(-1.5, 1.5, (3, 40, 3)), rng.uniform(-1.5, 1.5, (3, 30, 3))
+    k = make_kernel(spec)
+    th = theta()
+    with torch.no_grad():
+        fast = k(torch.as_tensor(A), torch.as_tensor(B), th)
+    grad_th = {n: v.clone().requires_grad_(True) for n, v in th.items()}
+    slow = k(torch.as_tensor(A), torch.as_tensor(B), grad_th).detach()
+    np.testing.assert_allclose(fast.numpy(), slow.numpy(), rtol=1e-13, atol=1e-15)
+    assert (
+        torch.all(fast[torch.cdist(torch.as_tensor(A), torch.as_tensor(B)) >= 1.3] == 0)
+        or "sparse" not in spec
+    )

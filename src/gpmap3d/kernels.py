@@ -132,7 +132,18 @@ class Kernel:
         self, xa: torch.Tensor, xb: torch.Tensor, theta: Mapping[str, torch.Tensor]
     ) -> torch.Tensor:
         """Covariance (..., Na, Nb) between ``xa`` (..., Na, 3) and ``xb`` (..., Nb, 3)."""
-        return theta["sigma_f"] ** 2 * self.correlation(distances(xa, xb), theta)
+        r = distances(xa, xb)
+        if torch.is_grad_enabled() and any(
+            isinstance(v, torch.Tensor) and v.requires_grad for v in (xa, xb, *theta.values())
+        ):
+            return theta["sigma_f"] ** 2 * self.correlation(r, theta)
+        # No gradient needed (the mapping hot path): evaluate in place, which halves the
+        # memory traffic of these element-wise kernels.
+        return self.correlation_(r, theta).mul_(theta["sigma_f"] ** 2)
+
+    def correlation_(self, r: torch.Tensor, theta: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Like :meth:`correlation`, but may overwrite ``r`` and returns the result in it."""
+        return self.correlation(r, theta)
 
     def variance(self, theta: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Prior variance k(x, x) = sigma_f**2 (all kernels here have c(0) = 1)."""
@@ -161,6 +172,11 @@ class Matern32(Kernel):
     def correlation(self, r, theta):
         a = math.sqrt(3.0) * r / theta["ell_m"]
         return (1.0 + a) * torch.exp(-a)
+
+    def correlation_(self, r, theta):
+        a = r.mul_(math.sqrt(3.0) / theta["ell_m"])
+        e = torch.neg(a).exp_()
+        return a.add_(1.0).mul_(e)
 
 
 class Matern52(Kernel):
@@ -202,6 +218,16 @@ class Sparse(Kernel):
         two_pi_s = 2.0 * math.pi * sc
         c = (2.0 + torch.cos(two_pi_s)) / 3.0 * (1.0 - sc) + torch.sin(two_pi_s) / (2.0 * math.pi)
         return torch.where(inside, c, torch.zeros_like(c))
+
+    def correlation_(self, r, theta):
+        s = r.mul_(1.0 / theta["ell_s"])
+        outside = s >= 1.0
+        s.clamp_(max=1.0)
+        t = s * (2.0 * math.pi)
+        c = torch.cos(t).add_(2.0).mul_(1.0 / 3.0)
+        c.mul_(s.neg_().add_(1.0))  # s now holds 1 - s
+        c.add_(t.sin_(), alpha=1.0 / (2.0 * math.pi))
+        return c.masked_fill_(outside, 0.0)
 
 
 class ThinPlate(Kernel):
@@ -255,6 +281,13 @@ class Product(Kernel):
         out = self.factors[0].correlation(r, theta)
         for f in self.factors[1:]:
             out = out * f.correlation(r, theta)
+        return out
+
+    def correlation_(self, r, theta):
+        out = None
+        for i, f in enumerate(self.factors):
+            c = f.correlation_(r if i == len(self.factors) - 1 else r.clone(), theta)
+            out = c if out is None else out.mul_(c)
         return out
 
     @property

@@ -150,7 +150,9 @@ def fit(
     """
     vm = valid.to(X.dtype)
     y = y * vm
-    K = kernel(X, X, theta) * (vm[:, :, None] * vm[:, None, :])  # (B, n, n)
+    K = kernel(X, X, theta)  # (B, n, n)
+    pad = vm[:, :, None] * vm[:, None, :]
+    K = K.mul_(pad) if not K.requires_grad else K * pad
     noise = theta["noise_std"] ** 2
     diag = torch.where(valid, noise, torch.ones_like(vm))
     Kn = K + torch.diag_embed(diag)
@@ -166,7 +168,8 @@ def fit(
 def _cross(gps: LocalGPs, Xq: torch.Tensor) -> torch.Tensor:
     """Cross-covariance (B, n, Q) between training inputs and test inputs, 0 on padding."""
     Ks = gps.kernel(gps.X, Xq if Xq.dim() == 3 else Xq[None], gps.theta)
-    return Ks * gps.valid.to(Ks.dtype)[:, :, None]
+    pad = gps.valid.to(Ks.dtype)[:, :, None]
+    return Ks.mul_(pad) if not Ks.requires_grad else Ks * pad
 
 
 def predict(

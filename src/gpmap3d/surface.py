@@ -18,7 +18,7 @@ from skimage.measure import marching_cubes
 
 from .blocks import BlockGrid
 
-__all__ = ["Mesh", "marching_cubes_blocks"]
+__all__ = ["Mesh", "marching_cubes_blocks", "marching_cubes_cells"]
 
 
 class Mesh(NamedTuple):
@@ -74,33 +74,77 @@ def marching_cubes_blocks(
     -------
     Mesh
     """
-    if len(keys) == 0:
-        return _empty_mesh()
     m = grid.m
-    tiles = np.floor_divide(keys, tile_blocks)
-    valid = (
-        np.ones(mean.shape, dtype=bool) if variance_threshold is None else var <= variance_threshold
-    )
     local = np.stack(np.unravel_index(np.arange(m**3), (m, m, m)), axis=1)  # (m³, 3)
-    prior_var = float(var.max())
+    ijk = (np.asarray(keys, dtype=np.int64)[:, None, :] * m + local[None]).reshape(-1, 3)
+    var = np.asarray(var).reshape(-1)
+    valid = None if variance_threshold is None else var <= variance_threshold
+    return marching_cubes_cells(
+        grid.resolution,
+        ijk,
+        np.asarray(mean).reshape(-1),
+        valid=valid,
+        var=var,
+        level=level,
+        tile=tile_blocks * m,
+    )
+
+
+def marching_cubes_cells(
+    resolution: float,
+    ijk: np.ndarray,
+    values: np.ndarray,
+    *,
+    valid: np.ndarray | None = None,
+    var: np.ndarray | None = None,
+    level: float = 0.0,
+    tile: int = 160,
+) -> Mesh:
+    """Iso-surface of values given on a sparse set of lattice cells.
+
+    Parameters
+    ----------
+    resolution : float
+        Cell edge, metres; cell ``ijk`` is centred at ``(ijk + 0.5) * resolution``.
+    ijk : (C, 3) int
+        Distinct cell indices.
+    values : (C,) float
+        Field at each cell; larger is inside (faces are oriented towards smaller values).
+    valid : (C,) bool, optional
+        Cells to use (default all); missing cells are never valid.
+    var : (C,) float, optional
+        Variance to interpolate to the vertices (zeros if None).
+    level : float
+    tile : int
+        Tile edge in cells.
+
+    Returns
+    -------
+    Mesh
+    """
+    ijk = np.asarray(ijk, dtype=np.int64)
+    values = np.asarray(values)
+    if len(ijk) == 0:
+        return _empty_mesh()
+    var = np.zeros(len(ijk)) if var is None else np.asarray(var, dtype=np.float64)
+    valid = np.ones(len(ijk), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    fill_var = float(var.max())
+    tiles = np.floor_divide(ijk, tile)
+    shape = (tile + 1,) * 3
     verts_all, faces_all, var_all = [], [], []
     n_verts = 0
     for t in np.unique(tiles, axis=0):
-        lo_block = t * tile_blocks
-        # The tile owns cubes whose lower corner is in its blocks, so it needs one more
-        # layer of cells from the blocks above it.
-        sel = np.all((keys >= lo_block) & (keys <= lo_block + tile_blocks), axis=1)
-        lo = lo_block * m
-        shape = (tile_blocks * m + 1,) * 3
-        cells = keys[sel][:, None, :] * m + local[None] - lo  # (k, m³, 3)
-        inside = np.all(cells < shape[0], axis=2)
-        ijk = cells[inside]
+        lo = t * tile
+        # The tile owns cubes whose lower corner lies in it, so it needs one more layer
+        # of cells from its upper neighbours: that overlap is what prevents cracks.
+        sel = np.all((ijk >= lo) & (ijk <= lo + tile), axis=1)
+        c = ijk[sel] - lo
         vol = np.ones(shape, dtype=np.float32)
-        vvar = np.full(shape, prior_var, dtype=np.float64)
+        vvar = np.full(shape, fill_var, dtype=np.float64)
         ok = np.zeros(shape, dtype=bool)
-        vol[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = mean[sel][inside]
-        vvar[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = var[sel][inside]
-        ok[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = valid[sel][inside]
+        vol[c[:, 0], c[:, 1], c[:, 2]] = values[sel]
+        vvar[c[:, 0], c[:, 1], c[:, 2]] = var[sel]
+        ok[c[:, 0], c[:, 1], c[:, 2]] = valid[sel]
         cube_ok = _valid_crossing_cubes(vol, ok, level)
         if not cube_ok.any():
             continue
@@ -123,11 +167,13 @@ def marching_cubes_blocks(
     v = np.concatenate(verts_all)
     f = np.concatenate(faces_all)
     vv = np.concatenate(var_all)
-    # Merge the copies of vertices on tile borders (bitwise equal up to round-off).
+    # Merge the copies of vertices on tile borders: both tiles interpolate the same edge
+    # from the same two values, so the copies are equal; a fine quantum keeps distinct
+    # vertices near a shared corner apart.
     q = np.round(v * 2**20).astype(np.int64)
     _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
     v, vv, f = v[first], vv[first], inverse.reshape(-1)[f]
-    vertices = (v + 0.5) * grid.resolution  # cell centres sit at (ijk + 0.5) * resolution
+    vertices = (v + 0.5) * resolution  # cell centres sit at (ijk + 0.5) * resolution
     return Mesh(vertices, f.astype(np.int64), np.maximum(vv, 0.0))
 
 

@@ -63,14 +63,22 @@ class OctoMapBaseline:
     def update(self, points, origin) -> float:
         """Insert one scan; returns the wall time of OctoMap's insertion, seconds.
 
-        Per-point origins are inserted as one cloud per distinct origin.
+        Per-point origins are inserted as one cloud per distinct origin (OctoMap's
+        ``insertPointCloud`` takes one origin), with the inner nodes updated once at the
+        end of the scan rather than after every cloud.
         """
         scan = Scan.from_arrays(points, origin)
         origins, inverse = np.unique(scan.origins, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        order = np.argsort(inverse, kind="stable")
+        bounds = np.searchsorted(inverse[order], np.arange(len(origins) + 1))
         t0 = time.perf_counter()
         for i, o in enumerate(origins):
-            pts = np.ascontiguousarray(scan.points[inverse.reshape(-1) == i])
-            self.tree.insertPointCloud(pts, np.ascontiguousarray(o), max_range=self.max_range)
+            pts = np.ascontiguousarray(scan.points[order[bounds[i] : bounds[i + 1]]])
+            self.tree.insertPointCloud(
+                pts, np.ascontiguousarray(o), max_range=self.max_range, lazy_eval=True
+            )
+        self.tree.updateInnerOccupancy()
         self.n_updates += 1
         return time.perf_counter() - t0
 

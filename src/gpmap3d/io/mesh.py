@@ -9,7 +9,7 @@ import numpy as np
 from ..surface import Mesh
 from ._atomic import atomic_write
 
-__all__ = ["variance_colours", "write_mesh_ply"]
+__all__ = ["read_mesh", "variance_colours", "write_mesh_ply"]
 
 
 def variance_colours(
@@ -53,3 +53,29 @@ def write_mesh_ply(
     )
     with atomic_write(path) as tmp:
         ply.write(str(tmp))
+
+
+def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a triangle mesh (PLY, OBJ, OFF, STL via trimesh): ``(vertices (V, 3), faces (F, 3))``.
+
+    Raises
+    ------
+    FileFormatError
+        Missing or unreadable file, or one without triangles.
+    """
+    from pathlib import Path
+
+    import trimesh
+
+    from ..exceptions import FileFormatError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for bad files
+        raise FileFormatError(f"{path}: cannot read as a mesh: {exc}") from None
+    if not len(getattr(mesh, "faces", ())):
+        raise FileFormatError(f"{path}: no triangles")
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)

@@ -21,9 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import describe
 from gpmap3d import GPMap
+from gpmap3d._machine import describe
 from gpmap3d.baselines import OctoMapBaseline
 from gpmap3d.datasets import synthetic
 

@@ -22,3 +22,14 @@ def small_scans(scene):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+SHARED_DATA = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def bunny_dir():
+    d = SHARED_DATA / "stanford_bunny"
+    if not (d / "data" / "bun.conf").is_file():
+        pytest.skip(f"the Stanford Bunny data is not at {d} (../shared/data beside the repository)")
+    return d

@@ -7,6 +7,7 @@ Examples
     gpmap3d demo --out demo_out
     gpmap3d map scan0.ply scan1.ply --origin 0 0 1.3 --out my_map
     gpmap3d map --sequence scans.yaml --resolution 0.05 --block-size 0.5 --fit --out my_map
+    gpmap3d bunny --data ../shared/data/stanford_bunny --out bunny_out
     gpmap3d config
 """
 
@@ -26,6 +27,7 @@ EPILOG = """examples:
   gpmap3d demo --out demo_out
   gpmap3d map scan0.ply scan1.ply --origin 0 0 1.3 --out my_map
   gpmap3d map --sequence scans.yaml --resolution 0.05 --block-size 0.5 --fit --out my_map
+  gpmap3d bunny --data ../shared/data/stanford_bunny --out bunny_out
 """
 
 
@@ -143,6 +145,31 @@ def _parser() -> argparse.ArgumentParser:
         help="sensor origin of every scan file (else taken from the files)",
     )
     _map_options(mp, resolution=0.002, block_size=0.02)
+    bn = sub.add_parser(
+        "bunny",
+        help="reproduce Kim & Kim (2014) Sec. 7 on the Stanford Bunny against OctoMap",
+        description="Map the real Stanford Bunny scans with GP maps (cell and block updates) "
+        "and OctoMap in the same run; score them against the zippered mesh after every scan; "
+        "write results.json, report.md and figures.",
+    )
+    bn.add_argument("--data", required=True, help="the stanford_bunny folder")
+    bn.add_argument("--out", required=True, help="output directory (created)")
+    bn.add_argument(
+        "--frac", type=float, default=0.1, help="subsample per scan (default %(default)s)"
+    )
+    bn.add_argument("--seed", type=int, default=0)
+    bn.add_argument(
+        "--scans", nargs="+", default=None, help="scan names (default: the paper's four)"
+    )
+    bn.add_argument("--max-points-per-gp", type=_cap, default=100)
+    bn.add_argument(
+        "--paper-hyperparameters",
+        action="store_true",
+        help="use the paper's hyperparameters instead of training",
+    )
+    bn.add_argument("--no-block", action="store_true", help="skip the (slow) block-update map")
+    bn.add_argument("--no-pictures", action="store_true")
+    bn.add_argument("--no-progress", action="store_true")
     sub.add_parser("config", help="print the default map parameters and numerical settings as JSON")
     return parser
 
@@ -253,6 +280,51 @@ def _map(args) -> int:
     return 0
 
 
+def _bunny(args) -> int:
+    from tqdm import tqdm
+
+    from .experiments import BunnyConfig, run_bunny
+
+    cfg = BunnyConfig(
+        data=args.data,
+        out=args.out,
+        frac=args.frac,
+        seed=args.seed,
+        max_points_per_gp=args.max_points_per_gp,
+        train=not args.paper_hyperparameters,
+        block_update=not args.no_block,
+        pictures=not args.no_pictures,
+    )
+    if args.scans:
+        cfg.scans = tuple(args.scans)
+    bar = tqdm(desc="bunny", bar_format="{desc}: {elapsed} {postfix}", disable=args.no_progress)
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        bar.set_postfix_str(msg)
+        if args.no_progress:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True)
+
+    r = run_bunny(cfg, progress)
+    bar.close()
+    f = r["final"]
+    print(f"after {len(r['per_scan'])} scans (band of {r['band']['cells']} cells):")
+    for k, o in f["occupancy"].items():
+        s = f["surface"][k]
+        print(
+            f"  {k:9s} AUC {o['auc']:.3f}  F1 {o['f1']:.3f}  Brier {o['brier']:.3f}  "
+            f"mesh accuracy {s['accuracy'] * 1e3:.2f} mm  F@2mm {s['fscore']['2mm']:.3f}"
+        )
+    t = r["totals"]
+    print(
+        f"time: OctoMap {t['octomap_seconds']:.2f} s, GP cell {t['gp_cell_seconds']:.2f} s "
+        f"({t['gp_cell_over_octomap']:.1f}x)"
+        + (f", GP block {t['gp_block_seconds']:.1f} s" if "gp_block_seconds" in t else "")
+    )
+    print(f"wrote results.json, report.md and figures to {args.out}")
+    return 0
+
+
 def _config(args) -> int:
     import dataclasses
 
@@ -289,7 +361,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .exceptions import GPMapError
 
     try:
-        return {"demo": _demo, "map": _map, "config": _config}[args.command](args)
+        commands = {"demo": _demo, "map": _map, "bunny": _bunny, "config": _config}
+        return commands[args.command](args)
     except GPMapError as exc:
         print(f"gpmap3d: error: {exc}", file=sys.stderr)
         return 2

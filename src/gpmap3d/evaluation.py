@@ -65,10 +65,12 @@ def signed_distance(xyz, vertices, faces) -> np.ndarray:
     igl = _igl()
     P = as_points(xyz, "xyz")
     V, F = _mesh_arrays(vertices, faces)
-    S, _, _, _ = igl.signed_distance(
-        P, V, F, sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
-    )
-    return -S  # libigl is negative inside
+    # Exact distances from the AABB tree. libigl's signed_distance with the fast winding
+    # number approximates the distance too (0.2 mm errors 5 cm from a sphere, too much for
+    # 2 mm cells), so only the sign comes from the winding number.
+    sq, _, _ = igl.point_mesh_squared_distance(P, V, F)
+    inside = igl.fast_winding_number(V, F, P) > 0.5
+    return np.where(inside, 1.0, -1.0) * np.sqrt(sq)
 
 
 def point_mesh_distance(xyz, vertices, faces) -> np.ndarray:

@@ -121,7 +121,8 @@ def read_range_ply(path: str | os.PathLike) -> RangeScan:
     names = [e[0] for e in elements]
     if names[:2] != ["vertex", "range_grid"] or elements[0][2][:3] != ["x", "y", "z"]:
         raise FileFormatError(
-            f"{path}: not a range scan (expected elements vertex(x, y, z) and range_grid, got {names})"
+            f"{path}: not a range scan (expected elements vertex(x, y, z) and range_grid, "
+            f"got {names})"
         )
     try:
         n_rows, n_cols = int(info["num_rows"]), int(info["num_cols"])
@@ -156,7 +157,8 @@ def read_range_ply(path: str | os.PathLike) -> RangeScan:
             ) from None
         if count != 1 or not 0 <= vid < n_vert or grid_index[vid] >= 0:
             raise FileFormatError(
-                f"{path}, line {end + 1 + n_vert + cell}: range_grid cell must hold one new vertex index"
+                f"{path}, line {end + 1 + n_vert + cell}: a range_grid cell must hold one "
+                "vertex index not used before"
             )
         grid_index[vid] = cell
     if (grid_index < 0).any():

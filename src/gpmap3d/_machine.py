@@ -1,4 +1,4 @@
-"""Describe the machine a benchmark ran on (for BENCHMARKS.md)."""
+"""Describe the machine a run happened on (for reports and BENCHMARKS.md)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import platform
 
 
 def describe() -> dict:
+    """CPU model, core count, Python and torch versions, threads and GPU (if any)."""
     import torch
 
     cpu = "unknown"

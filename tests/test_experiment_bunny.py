@@ -32,7 +32,7 @@ def test_bunny_command_writes_report_json_and_figures(bunny_dir, tmp_path):
     assert [s["scan"] for s in r["per_scan"]] == ["bun000", "bun090"]
     assert r["training"]["lml_trained"] >= r["training"]["lml_at_paper_values"]
     final = r["final"]
-    assert set(final["occupancy"]) == {"octomap", "gp_cell"}
+    assert set(final["occupancy"]) == {"octomap", "gp_cell", "gp_cell_whole"}
     for k in ("auc", "accuracy", "f1", "brier"):
         assert 0.0 <= final["occupancy"]["gp_cell"][k] <= 1.0
     assert r["totals"]["octomap_seconds"] > 0 and r["totals"]["gp_cell_seconds"] > 0

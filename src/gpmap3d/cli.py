@@ -168,6 +168,9 @@ def _parser() -> argparse.ArgumentParser:
         help="use the paper's hyperparameters instead of training",
     )
     bn.add_argument("--no-block", action="store_true", help="skip the (slow) block-update map")
+    bn.add_argument(
+        "--no-whole-blocks", action="store_true", help="skip the cell-update map without chunking"
+    )
     bn.add_argument("--no-pictures", action="store_true")
     bn.add_argument("--no-progress", action="store_true")
     sub.add_parser("config", help="print the default map parameters and numerical settings as JSON")
@@ -293,6 +296,7 @@ def _bunny(args) -> int:
         max_points_per_gp=args.max_points_per_gp,
         train=not args.paper_hyperparameters,
         block_update=not args.no_block,
+        whole_blocks=not args.no_whole_blocks,
         pictures=not args.no_pictures,
     )
     if args.scans:

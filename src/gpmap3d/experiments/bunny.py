@@ -68,6 +68,9 @@ class BunnyConfig:
         Train the hyperparameters (else use the paper's).
     block_update : bool
         Also run the GP map with block updates (the slow, dependent path).
+    whole_blocks : bool
+        Also run a GP map with cell updates and no chunking (``max_points_per_gp=None``):
+        each extended block is one GP.
     """
 
     data: str
@@ -81,6 +84,7 @@ class BunnyConfig:
     train: bool = True
     train_blocks: int = 256
     block_update: bool = True
+    whole_blocks: bool = True
     band: float = 0.01
     variance_ratio: float = 4e-4 / 0.1078**2
     mesh_samples: int = 100_000
@@ -163,6 +167,8 @@ def run_bunny(cfg: BunnyConfig, progress: Callable[[str], None] | None = None) -
     gps = {"gp_cell": GPMap(**common, update="cell")}
     if cfg.block_update:
         gps["gp_block"] = GPMap(**common, update="block")
+    if cfg.whole_blocks:
+        gps["gp_cell_whole"] = GPMap(**{**common, "max_points_per_gp": None}, update="cell")
     om = OctoMapBaseline(cfg.resolution)
     threshold = cfg.variance_ratio * hp["sigma_f"] ** 2
 
@@ -343,6 +349,7 @@ def _figures(out: Path, scans, snaps, meshes, roc, threshold) -> dict:
         "octomap": "OctoMap",
         "gp_cell": "GP map, cell updates",
         "gp_block": "GP map, block updates",
+        "gp_cell_whole": "GP map, cell updates, whole extended blocks",
     }
     plot_curves(
         [(labels[k], fpr, tpr) for k, (fpr, tpr) in roc.items()],
@@ -367,6 +374,7 @@ def _write_report(path: Path, r: dict) -> None:
         "octomap": "OctoMap",
         "gp_cell": "GP map, cell updates",
         "gp_block": "GP map, block updates",
+        "gp_cell_whole": "GP map, cell updates, whole extended blocks",
     }
     maps = [k for k in names if k in r["final"]["occupancy"]]
     mach = r["machine"]
@@ -504,13 +512,18 @@ def _write_report(path: Path, r: dict) -> None:
     )
     L += [
         "",
-        f"GP cell updates, all four scans: {t['gp_cell_seconds']:.2f} s = "
+        f"GP cell updates, all {len(r['per_scan'])} scans: {t['gp_cell_seconds']:.2f} s = "
         f"{t['gp_cell_over_octomap']:.1f}× OctoMap's {t['octomap_seconds']:.2f} s (paper: 88×).",
     ]
     if "gp_block_seconds" in t:
         L.append(
             f"GP block updates: {t['gp_block_seconds']:.1f} s = {t['gp_block_over_octomap']:.0f}× "
             "OctoMap (paper: 82.6 min, about 1,230×)."
+        )
+    if "gp_cell_whole_seconds" in t:
+        L.append(
+            "GP cell updates without chunking (whole extended blocks): "
+            f"{t['gp_cell_whole_seconds']:.1f} s = {t['gp_cell_whole_over_octomap']:.1f}× OctoMap."
         )
     if "figures" in r:
         f = r["figures"]

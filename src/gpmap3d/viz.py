@@ -79,7 +79,7 @@ def _colour_range(values: list[np.ndarray], vmin, vmax) -> tuple[float, float]:
 
 
 def plot_panels(
-    panels: Sequence[tuple[str, Sequence[Layer]]],
+    panels: Sequence[tuple],
     path: str | os.PathLike,
     *,
     up: str = "z",
@@ -96,7 +96,8 @@ def plot_panels(
 
     Parameters
     ----------
-    panels : sequence of (title, layers)
+    panels : sequence of (title, layers) or (title, layers, (elev, azim))
+        A panel's own view overrides ``view``.
     up : {"z", "y"}
         World axis drawn vertically.
     view : (elev, azim)
@@ -108,15 +109,17 @@ def plot_panels(
     """
     plt = _pyplot()
     rng = np.random.default_rng(seed)
-    coloured = [ly.values for _, layers in panels for ly in layers if ly.values is not None]
+    coloured = [ly.values for p in panels for ly in p[1] if ly.values is not None]
     lo_c, hi_c = _colour_range(coloured, vmin, vmax) if coloured else (0.0, 1.0)
-    every = [_display(ly.xyz, up)[0] for _, layers in panels for ly in layers if len(ly.xyz)]
+    every = [_display(ly.xyz, up)[0] for p in panels for ly in p[1] if len(ly.xyz)]
     pts = np.concatenate(every) if every else np.zeros((1, 3))
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     names = _display(np.zeros((1, 3)), up)[1]
     fig = plt.figure(figsize=(4.2 * len(panels) + 0.8, 4.4), dpi=110)
     sc = None
-    for i, (title, layers) in enumerate(panels):
+    for i, panel in enumerate(panels):
+        title, layers = panel[0], panel[1]
+        elev, azim = panel[2] if len(panel) > 2 else view
         ax = fig.add_subplot(1, len(panels), i + 1, projection="3d")
         for ly in layers:
             xyz, vals = ly.xyz, ly.values
@@ -124,25 +127,18 @@ def plot_panels(
                 sel = rng.choice(len(xyz), max_points, replace=False)
                 xyz, vals = xyz[sel], (None if vals is None else vals[sel])
             d = _display(xyz, up)[0]
-            if vals is None:
-                ax.scatter(
-                    d[:, 0], d[:, 1], d[:, 2], c=ly.colour, s=ly.size, alpha=ly.alpha, linewidths=0
-                )
-            else:
-                sc = ax.scatter(
-                    d[:, 0],
-                    d[:, 1],
-                    d[:, 2],
-                    c=vals,
-                    cmap=cmap,
-                    vmin=lo_c,
-                    vmax=hi_c,
-                    s=ly.size,
-                    alpha=ly.alpha,
-                    linewidths=0,
-                )
+            colour = (
+                {"c": ly.colour}
+                if vals is None
+                else {"c": vals, "cmap": cmap, "vmin": lo_c, "vmax": hi_c}
+            )
+            artist = ax.scatter(
+                d[:, 0], d[:, 1], d[:, 2], s=ly.size, alpha=ly.alpha, linewidths=0, **colour
+            )
+            if vals is not None:
+                sc = artist
         _axes(ax, lo, hi, names)
-        ax.view_init(elev=view[0], azim=view[1])
+        ax.view_init(elev=elev, azim=azim)
         ax.set_title(title, fontsize=9)
     if sc is not None:
         fig.colorbar(sc, ax=fig.axes, shrink=0.6, label=label)
@@ -164,35 +160,15 @@ def plot_cells(
     max_points: int = 80_000,
 ) -> None:
     """Cells (N, 3) coloured by ``values`` (N,), seen from several viewpoints, into a PNG."""
-    plt = _pyplot()
-    rng = np.random.default_rng(0)
-    if len(xyz) > max_points:
-        sel = rng.choice(len(xyz), max_points, replace=False)
-        xyz, values = xyz[sel], values[sel]
-    d, names = _display(xyz, up)
-    lo_c, hi_c = _colour_range([values], None, None)
-    fig = plt.figure(figsize=(5.2 * len(views), 5.0), dpi=110)
-    sc = None
-    for i, (elev, azim) in enumerate(views):
-        ax = fig.add_subplot(1, len(views), i + 1, projection="3d")
-        if len(d):
-            sc = ax.scatter(
-                d[:, 0],
-                d[:, 1],
-                d[:, 2],
-                c=values,
-                s=size,
-                cmap="jet",
-                vmin=lo_c,
-                vmax=hi_c,
-                linewidths=0,
-            )
-            _axes(ax, d.min(axis=0), d.max(axis=0), names)
-        ax.view_init(elev=elev, azim=azim)
-    if sc is not None:
-        fig.colorbar(sc, ax=fig.axes, shrink=0.6, label=label)
-    fig.suptitle(title)
-    _save(fig, plt, path)
+    layer = [Layer(np.asarray(xyz), values=np.asarray(values), size=size)]
+    plot_panels(
+        [("", layer, v) for v in views],
+        path,
+        up=up,
+        label=label,
+        suptitle=title,
+        max_points=max_points,
+    )
 
 
 def plot_mesh(

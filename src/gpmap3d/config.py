@@ -39,6 +39,9 @@ class Settings:
     surface_variance_ratio : float
         Default variance threshold of meshes, as a fraction of the prior variance: the
         surface is kept only where the GP is confident.
+    max_grid_bytes : int
+        Largest memory a GPIS grid or exact GP may take; larger requests are refused
+        with an estimate.
     batch_bytes : int
         Memory budget, in bytes, for one batch of local GPs on the hot path. Small
         batches are faster on a CPU: temporaries above glibc's 32 MB mmap threshold are
@@ -53,6 +56,7 @@ class Settings:
     unknown_variance_ratio: float = 0.5
     surface_variance_ratio: float = 0.1
     batch_bytes: int = 16 * 2**20
+    max_grid_bytes: int = 4 * 2**30
 
 
 settings = Settings()

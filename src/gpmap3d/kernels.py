@@ -189,6 +189,12 @@ class Matern52(Kernel):
         a = math.sqrt(5.0) * r / theta["ell_m"]
         return (1.0 + a + a * a / 3.0) * torch.exp(-a)
 
+    def correlation_(self, r, theta):
+        a = r.mul_(math.sqrt(5.0) / theta["ell_m"])
+        e = torch.neg(a).exp_()
+        poly = (a * a).mul_(1.0 / 3.0).add_(a).add_(1.0)
+        return poly.mul_(e)
+
 
 class SquaredExponential(Kernel):
     """Squared exponential: c(r) = exp(−r² / (2 ℓ_m²))."""
@@ -198,6 +204,9 @@ class SquaredExponential(Kernel):
 
     def correlation(self, r, theta):
         return torch.exp(-0.5 * (r / theta["ell_m"]) ** 2)
+
+    def correlation_(self, r, theta):
+        return r.mul_(1.0 / theta["ell_m"]).square_().mul_(-0.5).exp_()
 
 
 class Sparse(Kernel):

@@ -130,15 +130,17 @@ def marching_cubes_cells(
     valid = np.ones(len(ijk), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
     fill_var = float(var.max())
     tiles = np.floor_divide(ijk, tile)
-    shape = (tile + 1,) * 3
     verts_all, faces_all, var_all = [], [], []
     n_verts = 0
     for t in np.unique(tiles, axis=0):
-        lo = t * tile
         # The tile owns cubes whose lower corner lies in it, so it needs one more layer
         # of cells from its upper neighbours: that overlap is what prevents cracks.
-        sel = np.all((ijk >= lo) & (ijk <= lo + tile), axis=1)
+        sel = np.all((ijk >= t * tile) & (ijk <= t * tile + tile), axis=1)
+        lo = np.maximum(t * tile, ijk[sel].min(axis=0))  # clip the tile to its cells
         c = ijk[sel] - lo
+        shape = tuple(int(v) for v in c.max(axis=0) + 1)
+        if min(shape) < 2:
+            continue
         vol = np.ones(shape, dtype=np.float32)
         vvar = np.full(shape, fill_var, dtype=np.float64)
         ok = np.zeros(shape, dtype=bool)
@@ -151,7 +153,7 @@ def marching_cubes_cells(
         # 'ascent': with inside positive, this orients faces outwards.
         v, f, _, _ = marching_cubes(vol, level, gradient_direction="ascent")
         centroid_cube = np.floor(v[f].mean(axis=1)).astype(np.int64)
-        centroid_cube = np.clip(centroid_cube, 0, shape[0] - 2)
+        centroid_cube = np.clip(centroid_cube, 0, np.array(shape) - 2)
         f = f[cube_ok[centroid_cube[:, 0], centroid_cube[:, 1], centroid_cube[:, 2]]]
         if len(f) == 0:
             continue
@@ -178,15 +180,16 @@ def marching_cubes_cells(
 
 
 def _valid_crossing_cubes(vol: np.ndarray, ok: np.ndarray, level: float) -> np.ndarray:
-    """(n-1)³ bool: cubes whose 8 corners are all valid and lie on both sides of ``level``."""
-    n = vol.shape[0] - 1
-    corners = [(dx, dy, dz) for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
-    valid = np.ones((n, n, n), dtype=bool)
-    lo = np.full((n, n, n), np.inf, dtype=vol.dtype)
-    hi = np.full((n, n, n), -np.inf, dtype=vol.dtype)
-    for dx, dy, dz in corners:
-        valid &= ok[dx : dx + n, dy : dy + n, dz : dz + n]
-        c = vol[dx : dx + n, dy : dy + n, dz : dz + n]
-        np.minimum(lo, c, out=lo)
-        np.maximum(hi, c, out=hi)
+    """Cubes (shape − 1) whose 8 corners are all valid and lie on both sides of ``level``."""
+    n = tuple(d - 1 for d in vol.shape)
+    valid = np.ones(n, dtype=bool)
+    lo = np.full(n, np.inf, dtype=vol.dtype)
+    hi = np.full(n, -np.inf, dtype=vol.dtype)
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                cut = (slice(dx, dx + n[0]), slice(dy, dy + n[1]), slice(dz, dz + n[2]))
+                valid &= ok[cut]
+                np.minimum(lo, vol[cut], out=lo)
+                np.maximum(hi, vol[cut], out=hi)
     return valid & (lo <= level) & (hi >= level) & (lo < hi)

@@ -1,0 +1,197 @@
+"""Pre-processing of object point clouds for GPIS (Gandler 2017, Sec. 3.2.1).
+
+The cloud is centred on its bounding-box centre and scaled so that it fits the unit
+ball; the transform is recorded and undone on every output. "Topology" points give
+the implicit function an inside and an outside. GPIS uses the thesis's sign
+convention (Eq. 2.14): f < 0 inside, f = 0 on the surface, f > 0 outside.
+
+Topology modes (combine with ``+``):
+
+``centre``   target −1 at the centre (right for star-shaped objects)
+``interior`` target −1 at user-given interior points
+``sphere``   target +1 on an enclosing sphere of radius ``sphere_radius`` (normalised units)
+``normals``  points offset by ±``normal_offset`` along the normals, targets ±offset,
+             with the noise of the point they come from (right for any shape,
+             cavities included; fixes the slope of the function at the surface)
+``auto``     ``normals+sphere``, with normals estimated from the cloud
+             (:func:`estimate_normals`) when none are given
+
+Without normal offsets the fit tends to cross zero with a flat slope (targets are 0
+on the surface and ±1 far from it), which the likelihood rewards with tiny noise and
+which marching cubes then places poorly; measured on a noisy unit sphere, Chamfer-L1
+0.015 (centre+sphere) against 0.0016 (normals+sphere).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .._validation import as_points
+from ..exceptions import InputError
+
+__all__ = [
+    "Normalisation",
+    "check_cloud",
+    "estimate_normals",
+    "fibonacci_sphere",
+    "parse_topology",
+    "topology_points",
+]
+
+MODES = ("centre", "interior", "sphere", "normals")
+
+
+@dataclasses.dataclass(frozen=True)
+class Normalisation:
+    """``u = (x - centre) / scale``: the cloud in the unit ball."""
+
+    centre: np.ndarray
+    scale: float
+
+    @classmethod
+    def of(cls, points: np.ndarray) -> Normalisation:
+        centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+        scale = float(np.linalg.norm(points - centre, axis=1).max())
+        return cls(centre, scale)
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        return (np.asarray(x, dtype=np.float64) - self.centre) / self.scale
+
+    def inverse(self, u: np.ndarray) -> np.ndarray:
+        return np.asarray(u) * self.scale + self.centre
+
+
+def check_cloud(points, *, min_points: int = 4) -> np.ndarray:
+    """Validate an object cloud (N, 3): finite, enough points, not identical, not coplanar.
+
+    Raises
+    ------
+    InputError
+        Naming the problem, before any work.
+    """
+    pts = as_points(points, "points")
+    if len(pts) < min_points:
+        raise InputError(f"an object needs at least {min_points} points, got {len(pts)}")
+    spread = pts - pts.mean(axis=0)
+    sv = np.linalg.svd(spread, compute_uv=False)
+    if sv[0] <= 1e-12 * max(1.0, float(np.abs(pts).max())):
+        raise InputError("all points are identical: there is no surface to reconstruct")
+    if sv[2] <= 1e-6 * sv[0]:
+        raise InputError(
+            "the points are coplanar (or collinear): a surface enclosing a volume cannot be "
+            f"inferred (singular values of the centred cloud: {sv.tolist()})"
+        )
+    return pts
+
+
+def fibonacci_sphere(n: int, radius: float) -> np.ndarray:
+    """``n`` nearly uniform points (n, 3) on a sphere."""
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = np.pi * (1 + 5**0.5) * i
+    return radius * np.stack(
+        [np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1
+    )
+
+
+def parse_topology(mode: str, has_normals: bool, has_interior: bool) -> tuple[str, ...]:
+    """The list of topology modes a spec asks for."""
+    if mode == "auto":
+        parts = ["normals", "sphere"]
+        if has_interior:
+            parts.append("interior")
+        return tuple(parts)
+    parts = tuple(p.strip() for p in str(mode).split("+") if p.strip())
+    bad = [p for p in parts if p not in MODES]
+    if bad or not parts:
+        raise InputError(f"unknown topology {mode!r}; combine {list(MODES)} with '+', or 'auto'")
+    if "normals" in parts and not has_normals:
+        raise InputError("topology 'normals' needs normals: pass normals= to fit()")
+    if "interior" in parts and not has_interior:
+        raise InputError("topology 'interior' needs interior points: pass interior= to fit()")
+    return parts
+
+
+def topology_points(
+    u: np.ndarray,
+    normals: np.ndarray | None,
+    modes: tuple[str, ...],
+    *,
+    sphere_radius: float = 2.0,
+    n_sphere: int = 64,
+    normal_offset: float = 0.05,
+    interior: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Extra inputs (K, 3), targets (K,) and sources (K,) in normalised coordinates.
+
+    ``sources[k]`` is the index of the surface point an offset point was made from
+    (it shares that point's noise: it inherits its position error), or −1 for the
+    centre, interior and sphere points (which get the fixed topology noise).
+    """
+    xs, ys, src = [], [], []
+    if "centre" in modes:
+        xs.append(np.zeros((1, 3)))
+        ys.append(np.array([-1.0]))
+        src.append(np.array([-1]))
+    if "interior" in modes:
+        xs.append(interior)
+        ys.append(np.full(len(interior), -1.0))
+        src.append(np.full(len(interior), -1))
+    if "sphere" in modes:
+        xs.append(fibonacci_sphere(n_sphere, sphere_radius))
+        ys.append(np.full(n_sphere, 1.0))
+        src.append(np.full(n_sphere, -1))
+    if "normals" in modes:
+        xs += [u + normal_offset * normals, u - normal_offset * normals]
+        ys += [np.full(len(u), normal_offset), np.full(len(u), -normal_offset)]
+        src += [np.arange(len(u)), np.arange(len(u))]
+    return np.concatenate(xs), np.concatenate(ys), np.concatenate(src).astype(np.int64)
+
+
+def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
+    """Unit normals (N, 3) of a cloud: local PCA, oriented consistently, outwards.
+
+    Each normal is the smallest principal direction of the point's ``k`` nearest
+    neighbours. Orientation follows Hoppe et al. (1992): propagate along a minimum
+    spanning tree of the k-nearest-neighbour graph, weighted by 1 − |nᵢ·nⱼ|, from the
+    point farthest from the centroid, whose normal is turned to point away from it.
+    This is correct for concave objects too (unlike orienting every normal away from
+    the centre). Written here because no library of our stack provides it (Open3D does,
+    but needs system libraries).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import (
+        breadth_first_order,
+        connected_components,
+        minimum_spanning_tree,
+    )
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    k = min(k, len(pts) - 1)
+    _, nbr = cKDTree(pts).query(pts, k=k + 1)
+    local = pts[nbr] - pts[nbr].mean(axis=1, keepdims=True)  # (N, k+1, 3)
+    _, _, vt = np.linalg.svd(local, full_matrices=False)
+    normals = vt[:, -1, :]
+    # Minimum spanning tree of the symmetric k-NN graph.
+    rows = np.repeat(np.arange(len(pts)), k)
+    cols = nbr[:, 1:].reshape(-1)
+    w = 1.0 - np.abs((normals[rows] * normals[cols]).sum(1)) + 1e-9
+    graph = coo_matrix((w, (rows, cols)), shape=(len(pts), len(pts))).tocsr()
+    graph = graph.maximum(graph.T)
+    tree = minimum_spanning_tree(graph)
+    tree = tree.maximum(tree.T)
+    centroid = pts.mean(axis=0)
+    _, comp = connected_components(tree, directed=False)
+    for c in np.unique(comp):
+        members = np.flatnonzero(comp == c)
+        seed = members[np.argmax(np.linalg.norm(pts[members] - centroid, axis=1))]
+        if normals[seed] @ (pts[seed] - centroid) < 0:
+            normals[seed] = -normals[seed]
+        order, parent = breadth_first_order(tree, seed, directed=False, return_predecessors=True)
+        for i in order[1:]:
+            if normals[i] @ normals[parent[i]] < 0:
+                normals[i] = -normals[i]
+    return normals

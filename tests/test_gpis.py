@@ -1,0 +1,280 @@
+"""GPIS: SGPR against the exact GP and GPyTorch, and reconstructions of analytic shapes."""
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from gpmap3d import InputError, NotFittedError, config
+from gpmap3d import evaluation as ev
+from gpmap3d.gpis import GPIS, sgpr_bound, sgpr_predict
+from gpmap3d.gpis.preprocess import estimate_normals
+from gpmap3d.kernels import make_kernel
+
+from .reference import exact_gp, kernel_matrix, log_marginal_likelihood
+
+pytest.importorskip("sklearn", reason="GPIS needs the 'gpis' extra (scikit-learn)")
+pytest.importorskip("igl", reason="surface scores need the 'eval' extra (libigl)")
+
+HP = dict(sigma_f=0.8, ell_m=0.4, ell_s=1.0, noise_std=0.05)
+
+
+def data(n=80, seed=0):
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n, 3))
+    y = np.sin(2 * X[:, 0]) * np.cos(X[:, 1]) + 0.05 * rng.normal(size=n)
+    return X, y
+
+
+def t(a):
+    return torch.as_tensor(np.asarray(a, dtype=np.float64))
+
+
+def theta(hp=HP):
+    return {k: torch.tensor(v, dtype=torch.float64) for k, v in hp.items()}
+
+
+@pytest.mark.parametrize("spec", ["se", "matern52"])
+def test_sgpr_with_z_equal_x_is_the_exact_gp(spec):
+    X, y = data()
+    Xq = np.random.default_rng(1).uniform(-1, 1, (20, 3))
+    noise = np.full(len(X), HP["noise_std"] ** 2)
+    bound, state = sgpr_bound(t(X), t(y), t(noise), t(X), make_kernel(spec), theta())
+    mean, var = sgpr_predict(state, t(Xq))
+    m_ref, v_ref, _ = exact_gp(spec, X, y, Xq, HP)
+    np.testing.assert_allclose(mean.numpy(), m_ref, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(var.numpy(), v_ref, rtol=1e-6, atol=1e-9)
+    assert float(bound) == pytest.approx(log_marginal_likelihood(spec, X, y, HP), rel=1e-8)
+
+
+def test_sgpr_bound_is_below_the_exact_lml_and_tightens():
+    X, y = data(120)
+    exact = log_marginal_likelihood("matern52", X, y, HP)
+    noise = t(np.full(len(X), HP["noise_std"] ** 2))
+    bounds = []
+    for m in (5, 15, 40, 80, 120):
+        b, _ = sgpr_bound(t(X), t(y), noise, t(X[:m]), make_kernel("matern52"), theta())
+        bounds.append(float(b))
+    assert all(b <= exact + 1e-8 for b in bounds)
+    assert all(b2 >= b1 - 1e-8 for b1, b2 in itertools.pairwise(bounds))
+    assert bounds[-1] == pytest.approx(exact, rel=1e-8)
+
+
+def test_heteroscedastic_sgpr_equals_exact_gp_with_per_point_noise():
+    X, y = data(50)
+    noise = np.where(np.arange(50) % 2 == 0, 0.05, 0.2) ** 2
+    _, state = sgpr_bound(t(X), t(y), t(noise), t(X), make_kernel("se"), theta())
+    Xq = np.random.default_rng(2).uniform(-1, 1, (10, 3))
+    K = kernel_matrix("se", X, X, HP) + np.diag(noise)
+    Ks = kernel_matrix("se", X, Xq, HP)
+    m_ref = Ks.T @ np.linalg.solve(K, y)
+    v_ref = HP["sigma_f"] ** 2 - np.einsum("ij,ij->j", Ks, np.linalg.solve(K, Ks))
+    mean, var = sgpr_predict(state, t(Xq))
+    np.testing.assert_allclose(mean.numpy(), m_ref, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(var.numpy(), v_ref, rtol=1e-6, atol=1e-9)
+
+
+def test_sgpr_bound_matches_gpytorch():
+    """Gold standard from another library: GPyTorch's SGPR (InducingPointKernel).
+
+    Its ExactMarginalLogLikelihood is the collapsed bound divided by n; GPyTorch adds a
+    small jitter to Kmm, hence rtol 1e-6.
+    """
+    gpytorch = pytest.importorskip("gpytorch")
+    X, y = data(60)
+    Z = X[:15]
+    sf2, ell, s2 = 0.7, 0.4, 0.01
+
+    class Model(gpytorch.models.ExactGP):
+        def __init__(self, lik):
+            super().__init__(t(X), t(y), lik)
+            self.mean_module = gpytorch.means.ZeroMean()
+            base = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel())
+            self.covar_module = gpytorch.kernels.InducingPointKernel(
+                base, inducing_points=t(Z), likelihood=lik
+            )
+
+        def forward(self, x):
+            return gpytorch.distributions.MultivariateNormal(
+                self.mean_module(x), self.covar_module(x)
+            )
+
+    lik = gpytorch.likelihoods.GaussianLikelihood().double()
+    model = Model(lik).double()
+    lik.noise = s2
+    model.covar_module.base_kernel.outputscale = sf2
+    model.covar_module.base_kernel.base_kernel.lengthscale = ell
+    model.train()
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, model)
+    with gpytorch.settings.max_cholesky_size(10**9), torch.no_grad():
+        ref = float(mll(model(t(X)), t(y))) * len(X)
+    ours, _ = sgpr_bound(
+        t(X),
+        t(y),
+        t(np.full(len(X), s2)),
+        t(Z),
+        make_kernel("se"),
+        theta(dict(sigma_f=sf2**0.5, ell_m=ell, ell_s=1.0, noise_std=s2**0.5)),
+    )
+    assert float(ours) == pytest.approx(ref, rel=1e-6)
+
+
+def sphere_points(n=2000, noise=0.01, seed=0, radius=1.0):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    u = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return radius * u + noise * rng.normal(size=(n, 3)), u
+
+
+@pytest.fixture(scope="module")
+def icosphere():
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
+    return np.asarray(s.vertices), np.asarray(s.faces)
+
+
+def test_noisy_unit_sphere_chamfer_below_one_percent(icosphere):
+    pts, _ = sphere_points()
+    g = GPIS(kernel="matern52", model="sgpr", num_inducing=300, seed=0).fit(pts)
+    verts, faces, vert_var = g.mesh()
+    s = ev.surface_scores(verts, faces, *icosphere, n_samples=20000)
+    assert s.chamfer_l1 < 0.01  # 1% of the radius
+    assert np.all(vert_var > 0) and len(vert_var) == len(verts)
+    assert g.hyperparameters_["noise_std"]["points"] == pytest.approx(0.01, rel=0.3)
+    assert g.history_[-1] > g.history_[0]
+    mean, _ = g.predict([[0, 0, 0], [0, 0, 1.5], [0, 0, 1.0]])
+    assert mean[0] < 0 < mean[1] and abs(mean[2]) < 0.02  # negative inside
+    p = g.occupancy([[0, 0, 0], [0, 0, 1.5]])
+    assert p[0] > 0.99 and p[1] < 0.01
+
+
+@pytest.mark.parametrize("shape", ["box", "cylinder"])
+def test_box_and_cylinder(shape):
+    import trimesh
+
+    mesh = (
+        trimesh.creation.box(extents=(2.0, 1.2, 0.8))
+        if shape == "box"
+        else trimesh.creation.cylinder(radius=0.5, height=1.6, sections=64)
+    )
+    pts, fidx = trimesh.sample.sample_surface(mesh, 1500, seed=0)
+    g = GPIS(kernel="matern52", num_inducing=200, seed=0).fit(pts, normals=mesh.face_normals[fidx])
+    verts, faces, _ = g.mesh()
+    s = ev.surface_scores(verts, faces, mesh.vertices, mesh.faces, n_samples=20000)
+    diag = np.linalg.norm(mesh.extents)
+    assert s.accuracy < 0.01 * diag and s.completeness < 0.01 * diag
+
+
+def test_variance_is_higher_where_the_object_was_not_seen():
+    pts, u = sphere_points(1500)
+    seen = u[:, 0] < 0.3  # one side removed
+    g = GPIS(num_inducing=200, seed=0).fit(pts[seen])
+    verts, _, vert_var = g.mesh()
+    assert np.median(vert_var[verts[:, 0] > 0.6]) > 5 * np.median(vert_var[verts[:, 0] < 0.0])
+
+
+def test_normalisation_is_undone_on_output(icosphere):
+    pts, _ = sphere_points(800)
+    a = GPIS(num_inducing=100, seed=0).fit(pts)
+    shift, scale = np.array([5.0, -3.0, 2.0]), 7.0
+    b = GPIS(num_inducing=100, seed=0).fit(pts * scale + shift)
+    q = np.random.default_rng(3).uniform(-1.2, 1.2, (50, 3))
+    ma, va = a.predict(q)
+    mb, vb = b.predict(q * scale + shift)
+    np.testing.assert_allclose(mb, ma * scale, rtol=1e-5, atol=1e-7 * scale)
+    np.testing.assert_allclose(vb, va * scale**2, rtol=1e-5)
+    ma_ = a.mesh()
+    mb_ = b.mesh(resolution=a.default_resolution() * scale)
+    s = ev.surface_scores(
+        ma_.vertices * scale + shift, ma_.faces, mb_.vertices, mb_.faces, n_samples=5000
+    )
+    assert s.chamfer_l1 < 0.2 * a.default_resolution() * scale  # same surface, other lattice
+
+
+def test_exact_model_agrees_with_sgpr_on_many_inducing_points():
+    pts, _ = sphere_points(300)
+    e = GPIS(model="exact", seed=0, maxiter=50).fit(pts)
+    s = GPIS(model="sgpr", num_inducing=300, seed=0, maxiter=50).fit(pts)
+    q = np.random.default_rng(4).uniform(-1, 1, (30, 3))
+    np.testing.assert_allclose(e.predict(q).mean, s.predict(q).mean, atol=0.02)
+    assert e.inducing_points_ is None and s.inducing_points_.shape == (300, 3)
+
+
+def test_sensor_labels_get_their_own_noise():
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(1200, 3))
+    u = d / np.linalg.norm(d, axis=1, keepdims=True)
+    labels = np.where(np.arange(1200) < 900, "visual", "tactile")
+    noise = np.where(labels == "visual", 0.02, 0.002)
+    pts = u + noise[:, None] * rng.normal(size=(1200, 3))
+    g = GPIS(num_inducing=150, seed=0).fit(pts, normals=u, labels=labels)
+    n = g.hyperparameters_["noise_std"]
+    assert set(n) == {"visual", "tactile"} and n["visual"] > 3 * n["tactile"]
+
+
+def test_options_and_reproducibility():
+    pts, _ = sphere_points(400)
+    a = GPIS(num_inducing=40, inducing_init="fps", seed=1).fit(pts)
+    b = GPIS(num_inducing=40, inducing_init="fps", seed=1).fit(pts)
+    assert a.hyperparameters_ == b.hyperparameters_
+    z = GPIS(num_inducing=30, optimize_inducing=True, maxiter=15, seed=0)
+    with pytest.warns(Warning):  # 15 iterations do not converge
+        z.fit(pts)
+    assert not np.allclose(
+        z.inducing_points_, GPIS(num_inducing=30, train=False).fit(pts).inducing_points_
+    )
+    for kernel in ("se", "thinplate"):
+        g = GPIS(kernel=kernel, num_inducing=40, seed=0, topology="centre+sphere").fit(pts)
+        assert g.predict([[0, 0, 0]]).mean[0] < 0
+    grid = a.grid(resolution=0.1)
+    assert grid.xyz.shape == (len(grid.mean), 3) and np.all(
+        (grid.occupancy >= 0) & (grid.occupancy <= 1)
+    )
+    assert np.prod(grid.shape) == len(grid.mean)
+
+
+def test_estimated_normals_point_outwards():
+    pts, u = sphere_points(1000, noise=0.005)
+    n = estimate_normals(pts)
+    assert np.mean((n * u).sum(1) > 0.9) > 0.99
+    import trimesh
+
+    box = trimesh.creation.box(extents=(2, 1, 0.5))
+    p, f = trimesh.sample.sample_surface(box, 1500, seed=0)
+    cos = (estimate_normals(p) * box.face_normals[f]).sum(1)
+    # Orientation is what matters; at the edges PCA blends the two faces' directions.
+    assert np.mean(cos > 0) > 0.99 and np.median(cos) > 0.99
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "points", "match"),
+    [
+        ({"num_inducing": 300}, sphere_points(100)[0], "fewer object points"),
+        ({}, np.tile([[1.0, 2.0, 3.0]], (50, 1)), "identical"),
+        ({}, np.c_[np.random.default_rng(0).normal(size=(50, 2)), np.zeros(50)], "coplanar"),
+        ({}, np.array([[1.0, 2.0, np.nan]] * 10), "NaN"),
+        ({"kernel": "thinplate"}, np.array([[0.0, 0.0, 0.0]]), "at least 4 points"),
+        ({"kernel": "bogus"}, sphere_points(100)[0], "kernel"),
+        ({"topology": "centre+blob"}, sphere_points(100)[0], "unknown topology"),
+        ({"topology": "normals"}, sphere_points(100)[0], "needs normals"),
+        ({"model": "variational"}, sphere_points(100)[0], "model"),
+    ],
+)
+def test_bad_input_is_refused_before_work(kwargs, points, match):
+    with pytest.raises(InputError, match=match):
+        GPIS(**{"num_inducing": 20, **kwargs}).fit(points)
+
+
+def test_grid_too_large_and_not_fitted():
+    g = GPIS(num_inducing=20, seed=0)
+    with pytest.raises(NotFittedError):
+        g.predict([[0, 0, 0]])
+    g.fit(sphere_points(200)[0])
+    with config.override(max_grid_bytes=2**20), pytest.raises(InputError, match=r"GiB.*coarser"):
+        g.mesh(resolution=0.001)
+    with pytest.raises(InputError, match="labels"):
+        GPIS(num_inducing=20).fit(sphere_points(200)[0], labels=["a"] * 3)
+    with pytest.raises(InputError, match="zero length"):
+        GPIS(num_inducing=20).fit(sphere_points(200)[0], normals=np.zeros((200, 3)))

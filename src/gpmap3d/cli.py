@@ -28,6 +28,8 @@ EPILOG = """examples:
   gpmap3d map scan0.ply scan1.ply --origin 0 0 1.3 --out my_map
   gpmap3d map --sequence scans.yaml --resolution 0.05 --block-size 0.5 --fit --out my_map
   gpmap3d bunny --data ../shared/data/stanford_bunny --out bunny_out
+  gpmap3d reconstruct duck.obj --model sgpr --kernel matern52 --inducing 300 --out duck_out
+  gpmap3d study duck.obj --out duck_study
 """
 
 
@@ -173,8 +175,70 @@ def _parser() -> argparse.ArgumentParser:
     )
     bn.add_argument("--no-pictures", action="store_true")
     bn.add_argument("--no-progress", action="store_true")
+    rc = sub.add_parser(
+        "reconstruct",
+        help="reconstruct one object with a GP implicit surface (exact GP or SGPR)",
+        description="Fit a GPIS to an object (a point cloud, or points sampled from a mesh) "
+        "and write its mesh (PLY with a variance property), a PNG, the grid (NPZ) and a summary.",
+    )
+    _object_options(rc)
+    rc.add_argument("--model", choices=("sgpr", "exact"), default="sgpr")
+    rc.add_argument("--kernel", choices=("matern52", "se", "thinplate"), default="matern52")
+    rc.add_argument(
+        "--inducing", type=int, default=300, help="inducing variables (default %(default)s)"
+    )
+    rc.add_argument("--inducing-init", choices=("kmeans", "fps"), default="kmeans")
+    rc.add_argument("--optimize-inducing", action="store_true", help="optimise the inducing inputs")
+    rc.add_argument("--topology", default="auto", help="topology points (default %(default)s)")
+    rc.add_argument(
+        "--resolution",
+        type=float,
+        default=None,
+        help="grid cell in the object's units (default: 1/64 of its longest side)",
+    )
+    rc.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        help="add Gaussian noise, %% of the bounding-box diagonal (default 0)",
+    )
+    st = sub.add_parser(
+        "study",
+        help="the thesis's comparisons on one object (kernels, sparse/full, inducing, noise, gaps)",
+        description="Kernels (SE / Matérn 5/2 / thin-plate), sparse vs full GP, the number of "
+        "inducing variables, robustness to noise and to a removed side, on one object with a "
+        "reference mesh; writes study.md, study.json and plots.",
+    )
+    _object_options(st)
+    st.add_argument("--inducing", type=int, nargs="+", default=[25, 50, 100, 200, 400, 800])
+    st.add_argument(
+        "--noise",
+        type=float,
+        nargs="+",
+        default=[0.0, 0.5, 1.0, 2.0],
+        help="noise levels, %% of the diagonal",
+    )
     sub.add_parser("config", help="print the default map parameters and numerical settings as JSON")
     return parser
+
+
+def _object_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "object", help="mesh (OBJ/OFF/STL/PLY with faces) or point cloud (PLY/PCD/XYZ/NPY)"
+    )
+    p.add_argument("--out", required=True, help="output directory (created)")
+    p.add_argument(
+        "--points", type=int, default=2000, help="points sampled from a mesh (default %(default)s)"
+    )
+    p.add_argument("--reference", help="ground-truth mesh (default: the input, if it is a mesh)")
+    p.add_argument(
+        "--normals",
+        action="store_true",
+        help="use the mesh's normals (default: estimate them from the points)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-pictures", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
 
 
 def _build_map(args):
@@ -329,6 +393,95 @@ def _bunny(args) -> int:
     return 0
 
 
+def _load_object(args):
+    from .gpis.objects import load_object
+
+    return load_object(args.object, n_points=args.points, seed=args.seed, reference=args.reference)
+
+
+def _reconstruct(args) -> int:
+    from .gpis import GPIS
+    from .gpis.objects import add_noise
+    from .gpis.study import write_reconstruction
+
+    obj = _load_object(args)
+    if args.noise:
+        obj.points = add_noise(obj.points, args.noise / 100 * obj.diagonal, seed=args.seed)
+    g = GPIS(
+        kernel=args.kernel,
+        model=args.model,
+        num_inducing=args.inducing,
+        inducing_init=args.inducing_init,
+        optimize_inducing=args.optimize_inducing,
+        topology=args.topology,
+        seed=args.seed,
+    )
+    print(
+        f"fitting {args.model} ({args.kernel}) to {len(obj.points)} points of {obj.name} ...",
+        flush=True,
+    )
+    g.fit(obj.points, normals=obj.normals if args.normals else None)
+    s = write_reconstruction(
+        g,
+        obj,
+        args.out,
+        resolution=args.resolution,
+        pictures=not args.no_pictures,
+        config=vars(args),
+    )
+    print(
+        f"fit {s['fit_seconds']:.1f} s ({s['iterations']} iterations), "
+        f"mesh {s['mesh_seconds']:.1f} s, {s['faces']} faces"
+    )
+    if "chamfer_l1" in s:
+        print(
+            f"against the reference: accuracy {s['accuracy_pct']:.2f}%, completeness "
+            f"{s['completeness_pct']:.2f}%, Chamfer-L1 {s['chamfer_pct']:.2f}% of the diagonal, "
+            f"F@1% {s['fscore_1pct']:.3f}"
+        )
+    print(f"wrote {', '.join(s['files'])} to {args.out}")
+    return 0
+
+
+def _study(args) -> int:
+    from tqdm import tqdm
+
+    from .exceptions import InputError
+    from .gpis.study import StudyConfig, run_study
+
+    obj = _load_object(args)
+    if obj.reference is None:
+        raise InputError("a study needs a reference mesh: give a mesh file or --reference MESH")
+    cfg = StudyConfig(
+        inducing=tuple(args.inducing),
+        noise_pct=tuple(args.noise),
+        use_normals=args.normals,
+        seed=args.seed,
+        pictures=not args.no_pictures,
+    )
+    bar = tqdm(
+        desc=f"study {obj.name}", bar_format="{desc}: {elapsed} {postfix}", disable=args.no_progress
+    )
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        bar.set_postfix_str(msg)
+        if args.no_progress:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True)
+
+    r = run_study(obj, args.out, cfg, progress=progress)
+    bar.close()
+    for k in r["kernels"]:
+        print(
+            f"  {k['kernel']:9s} Chamfer-L1 {k['chamfer_pct']:.2f}% of diagonal, "
+            f"{k['seconds']:.1f} s"
+        )
+    inc = r["incomplete"]
+    print(f"  removed side: variance {inc['variance_ratio']:.1f}x higher than on the observed side")
+    print(f"study took {r['seconds']:.0f} s; wrote study.md, study.json and figures to {args.out}")
+    return 0
+
+
 def _config(args) -> int:
     import dataclasses
 
@@ -365,7 +518,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .exceptions import GPMapError
 
     try:
-        commands = {"demo": _demo, "map": _map, "bunny": _bunny, "config": _config}
+        commands = {
+            "demo": _demo,
+            "map": _map,
+            "bunny": _bunny,
+            "reconstruct": _reconstruct,
+            "study": _study,
+            "config": _config,
+        }
         return commands[args.command](args)
     except GPMapError as exc:
         print(f"gpmap3d: error: {exc}", file=sys.stderr)

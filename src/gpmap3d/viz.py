@@ -51,13 +51,13 @@ def _display(xyz: np.ndarray, up: str) -> tuple[np.ndarray, tuple[str, str, str]
     raise ValueError(f"`up` must be 'y' or 'z', got {up!r}")
 
 
-def _axes(ax, lo, hi, names) -> None:
+def _axes(ax, lo, hi, names, units: str = "m") -> None:
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_zlim(lo[2], hi[2])
     ax.set_box_aspect(np.maximum(hi - lo, 1e-9))
     for setter, n in zip((ax.set_xlabel, ax.set_ylabel, ax.set_zlabel), names, strict=True):
-        setter(f"{n} (m)", fontsize=8)
+        setter(f"{n} ({units})" if units else n, fontsize=8)
     ax.tick_params(labelsize=6)
 
 
@@ -178,10 +178,14 @@ def plot_mesh(
     title: str = "",
     views=_VIEWS,
     up: str = "z",
+    units: str = "m",
     max_faces: int = 120_000,
     seed: int = 0,
 ) -> None:
-    """A mesh with faces coloured by the mean variance of their vertices, into a PNG."""
+    """A mesh with faces coloured by the mean variance of their vertices, into a PNG.
+
+    ``units`` labels the axes ("" for unit-less objects).
+    """
     import matplotlib.colors as mcolors
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
@@ -208,10 +212,15 @@ def plot_mesh(
             colours = cmap(norm(face_var))
             colours[:, :3] *= shade[:, None]
             ax.add_collection3d(Poly3DCollection(tri, facecolors=colours, linewidths=0))
-            _axes(ax, d.min(axis=0), d.max(axis=0), names)
+            _axes(ax, d.min(axis=0), d.max(axis=0), names, units)
         ax.view_init(elev=elev, azim=azim)
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
-    fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="vertex variance (m²)")
+    fig.colorbar(
+        sm,
+        ax=fig.axes,
+        shrink=0.6,
+        label=f"vertex variance ({units}²)" if units else "vertex variance",
+    )
     fig.suptitle(title)
     _save(fig, plt, path)
 

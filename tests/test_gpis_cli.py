@@ -1,0 +1,133 @@
+import json
+
+import numpy as np
+import plyfile
+import pytest
+import trimesh
+
+from gpmap3d.cli import main
+from gpmap3d.gpis.objects import add_noise, load_object, remove_side
+from gpmap3d.io import read_points
+
+pytest.importorskip("sklearn", reason="GPIS needs the 'gpis' extra")
+pytest.importorskip("igl", reason="distances need the 'eval' extra")
+
+
+@pytest.fixture
+def sphere_obj(tmp_path):
+    path = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=3, radius=2.0).export(path)
+    return path
+
+
+def test_load_object_from_mesh_and_cloud(sphere_obj, tmp_path):
+    obj = load_object(sphere_obj, n_points=500, seed=1)
+    assert obj.points.shape == (500, 3) and obj.normals.shape == (500, 3)
+    assert obj.reference is not None and obj.diagonal == pytest.approx(4 * np.sqrt(3), rel=0.05)
+    np.testing.assert_allclose(np.linalg.norm(obj.points, axis=1), 2.0, atol=0.1)
+    assert np.all((obj.normals * obj.points).sum(1) > 0)  # outward
+    again = load_object(sphere_obj, n_points=500, seed=1)
+    np.testing.assert_array_equal(again.points, obj.points)
+    # A PLY cloud with normals, and a reference given separately.
+    v = np.empty(500, dtype=[(c, "f8") for c in ("x", "y", "z", "nx", "ny", "nz")])
+    for i, c in enumerate("xyz"):
+        v[c], v["n" + c] = obj.points[:, i], obj.normals[:, i]
+    cloud = tmp_path / "cloud.ply"
+    plyfile.PlyData([plyfile.PlyElement.describe(v, "vertex")]).write(str(cloud))
+    c = load_object(cloud, reference=sphere_obj)
+    np.testing.assert_allclose(c.normals, obj.normals)
+    assert c.reference is not None and c.name == "cloud"
+    keep = remove_side(obj.points, 0.3)
+    assert keep.mean() == pytest.approx(0.7, abs=0.01)
+    assert np.std(add_noise(obj.points, 0.1) - obj.points) == pytest.approx(0.1, rel=0.1)
+
+
+@pytest.mark.slow
+def test_reconstruct_command(sphere_obj, tmp_path, capsys):
+    out = tmp_path / "rec"
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(sphere_obj),
+                "--model",
+                "sgpr",
+                "--kernel",
+                "matern52",
+                "--inducing",
+                "100",
+                "--points",
+                "800",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    s = json.loads((out / "summary.json").read_text())
+    assert s["chamfer_pct"] < 1.0 and s["faces"] > 0
+    ply = plyfile.PlyData.read(str(out / "mesh.ply"))
+    assert "variance" in ply["vertex"].data.dtype.names
+    np.testing.assert_allclose(
+        np.linalg.norm(read_points(out / "mesh.ply").points, axis=1), 2.0, atol=0.1
+    )
+    with np.load(out / "grid.npz", allow_pickle=False) as g:
+        assert np.all((g["occupancy"] >= 0) & (g["occupancy"] <= 1))
+        assert g["occupancy"][np.argmin(np.linalg.norm(g["xyz"], axis=1))] > 0.99
+    assert (out / "mesh.png").stat().st_size > 0
+    assert "Chamfer-L1" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_study_command(sphere_obj, tmp_path, capsys):
+    out = tmp_path / "study"
+    assert (
+        main(
+            [
+                "study",
+                str(sphere_obj),
+                "--points",
+                "300",
+                "--inducing",
+                "25",
+                "50",
+                "--noise",
+                "0",
+                "1",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    r = json.loads((out / "study.json").read_text())
+    assert [k["kernel"] for k in r["kernels"]] == ["se", "matern52", "thinplate"]
+    assert [x["model"] for x in r["sparse_vs_full"]] == ["sgpr", "exact"]
+    assert [x["inducing"] for x in r["inducing"]] == [25, 50]
+    assert r["incomplete"]["variance_ratio"] > 1.0
+    md = (out / "study.md").read_text()
+    for f in r["figures"].values():
+        assert (out / f).exists() and f"({f})" in md
+
+
+def test_object_errors(tmp_path, capsys):
+    assert main(["reconstruct", str(tmp_path / "none.obj"), "--out", str(tmp_path / "o")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    np.save(tmp_path / "c.npy", np.random.default_rng(0).normal(size=(50, 3)))
+    assert main(["study", str(tmp_path / "c.npy"), "--out", str(tmp_path / "o")]) == 2
+    assert "reference mesh" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(tmp_path / "c.npy"),
+                "--inducing",
+                "300",
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        == 2
+    )
+    assert "fewer object points" in capsys.readouterr().err

@@ -30,7 +30,17 @@ EPILOG = """examples:
   gpmap3d bunny --data ../shared/data/stanford_bunny --out bunny_out
   gpmap3d reconstruct duck.obj --model sgpr --kernel matern52 --inducing 300 --out duck_out
   gpmap3d study duck.obj --out duck_study
+  gpmap3d cluster a.obj b.obj c.obj --clusters 3 --labels labels.csv --out clusters
 """
+
+
+def _bandwidth(value: str):
+    if value == "median":
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'median', got {value!r}") from None
 
 
 def _cap(value: str):
@@ -218,6 +228,45 @@ def _parser() -> argparse.ArgumentParser:
         default=[0.0, 0.5, 1.0, 2.0],
         help="noise levels, %% of the diagonal",
     )
+    cl = sub.add_parser(
+        "cluster",
+        help="cluster objects by shape (GPIS meshes, curvature features, spectral clustering)",
+        description="Reconstruct each object with GPIS (or read the files as meshes with "
+        "--meshes), compute principal-curvature features, MMD distances and spectral "
+        "clusters; write clusters.json, report.md and pictures.",
+    )
+    cl.add_argument("files", nargs="*", help="object files (meshes or point clouds)")
+    cl.add_argument("--out", required=True)
+    cl.add_argument(
+        "--clusters", type=int, default=None, help="number of clusters (default: eigengap)"
+    )
+    cl.add_argument("--labels", help="CSV of 'file,label' rows, for scores")
+    cl.add_argument("--meshes", action="store_true", help="use the files as meshes (no GPIS)")
+    cl.add_argument(
+        "--benchmark",
+        type=int,
+        default=None,
+        metavar="N",
+        help="instead of files: N generated boxes, cylinders and ellipsoids each",
+    )
+    cl.add_argument(
+        "--noise",
+        type=float,
+        default=0.5,
+        help="benchmark: noise, %% of each object's diagonal (default %(default)s)",
+    )
+    cl.add_argument(
+        "--points", type=int, default=1500, help="points per object (default %(default)s)"
+    )
+    cl.add_argument(
+        "--bandwidth",
+        type=_bandwidth,
+        default="median",
+        help="feature kernel bandwidth, or 'median' (default; 1 is the thesis's exp(-G))",
+    )
+    cl.add_argument("--seed", type=int, default=0)
+    cl.add_argument("--no-pictures", action="store_true")
+    cl.add_argument("--no-progress", action="store_true")
     sub.add_parser("config", help="print the default map parameters and numerical settings as JSON")
     return parser
 
@@ -482,6 +531,71 @@ def _study(args) -> int:
     return 0
 
 
+def _cluster(args) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from .exceptions import InputError
+    from .shape.pipeline import ClusterConfig, cluster_meshes, labels_for, object_mesh, read_labels
+
+    cfg = ClusterConfig(
+        n_clusters=args.clusters,
+        bandwidth=args.bandwidth,
+        n_points=args.points,
+        seed=args.seed,
+        pictures=not args.no_pictures,
+    )
+    if bool(args.files) == (args.benchmark is not None):
+        raise InputError("give object files or --benchmark N (one of the two)")
+    bar = tqdm(desc="cluster", bar_format="{desc}: {elapsed} {postfix}", disable=args.no_progress)
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        bar.set_postfix_str(msg)
+        if args.no_progress:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True)
+
+    if args.benchmark is not None:
+        import numpy as np
+
+        from .gpis import GPIS
+        from .gpis.objects import add_noise
+        from .shape.benchmark import benchmark_objects
+
+        names, labels, meshes = [], [], []
+        for name, cls, mesh in benchmark_objects(args.benchmark, seed=args.seed):
+            progress(f"GPIS of {name}")
+            import trimesh
+
+            pts, _ = trimesh.sample.sample_surface(mesh, args.points, seed=args.seed)
+            pts = add_noise(pts, args.noise / 100 * float(np.linalg.norm(mesh.extents)), args.seed)
+            v, f, _ = GPIS(num_inducing=cfg.num_inducing, seed=args.seed).fit(pts).mesh()
+            names.append(name)
+            labels.append(cls)
+            meshes.append((v, f))
+    else:
+        names = [Path(f).name for f in args.files]
+        labels = labels_for(args.files, read_labels(args.labels)) if args.labels else None
+        meshes = []
+        for f in args.files:
+            progress(f"{'reading' if args.meshes else 'GPIS of'} {Path(f).name}")
+            meshes.append(object_mesh(f, as_mesh=args.meshes, cfg=cfg))
+    r = cluster_meshes(names, meshes, args.out, cfg, labels=labels, progress=progress)
+    bar.close()
+    print(f"{len(names)} objects in {r['n_clusters']} clusters:")
+    for n in names:
+        print(
+            f"  {n:24s} cluster {r['assignments'][n]}"
+            + (f"  (label {r['labels'][n]})" if "labels" in r else "")
+        )
+    if "scores" in r:
+        s = r["scores"]
+        print(f"ARI {s['ari']:.3f}, NMI {s['nmi']:.3f}, purity {s['purity']:.3f}")
+    print(f"wrote clusters.json, report.md and figures to {args.out}")
+    return 0
+
+
 def _config(args) -> int:
     import dataclasses
 
@@ -524,6 +638,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "bunny": _bunny,
             "reconstruct": _reconstruct,
             "study": _study,
+            "cluster": _cluster,
             "config": _config,
         }
         return commands[args.command](args)

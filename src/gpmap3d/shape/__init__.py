@@ -1,0 +1,18 @@
+"""Shape understanding: curvature features, MMD distances, spectral clustering (Gandler 2017)."""
+
+from .clustering import SpectralResult, affinity, cluster_scores, purity, spectral_clustering
+from .curvature import Curvatures, principal_curvatures
+from .distance import kernel_mean, mmd, pairwise_distances
+
+__all__ = [
+    "Curvatures",
+    "SpectralResult",
+    "affinity",
+    "cluster_scores",
+    "kernel_mean",
+    "mmd",
+    "pairwise_distances",
+    "principal_curvatures",
+    "purity",
+    "spectral_clustering",
+]

@@ -42,15 +42,18 @@ class PagedRows:
     def __len__(self) -> int:
         return self.n_rows
 
-    def extend(self, n: int, init: torch.Tensor | None = None) -> None:
-        """Append ``n`` rows, filled with ``fill`` or with ``init`` (broadcast to a row)."""
+    def extend(self, n: int, diagonal: float | None = None) -> None:
+        """Append ``n`` rows filled with ``fill``, and ``diagonal`` on the diagonal of
+        square matrix rows if given (``fill=0, diagonal=1``: identity matrices)."""
         self.n_rows += n
         while len(self.pages) * self.page < self.n_rows:
-            p = torch.full(
-                (self.page, *self.row_shape), self.fill, dtype=self.dtype, device=self.device
-            )
-            if init is not None:
-                p[:] = init
+            shape = (self.page, *self.row_shape)
+            if self.fill == 0.0:  # calloc'd: the OS zeroes pages on first touch
+                p = torch.zeros(shape, dtype=self.dtype, device=self.device)
+            else:
+                p = torch.full(shape, self.fill, dtype=self.dtype, device=self.device)
+            if diagonal is not None:
+                torch.diagonal(p, dim1=-2, dim2=-1).fill_(diagonal)
             self.pages.append(p)
 
     def _split(self, rows: np.ndarray):
@@ -133,7 +136,7 @@ class CellState:
 
 
 class BlockState:
-    """Per-block information state with full information matrices, in the whitened basis.
+    """Per-block information state (dependent prediction), whitened by the prior.
 
     Parameters
     ----------
@@ -142,6 +145,14 @@ class BlockState:
         every block, the kernel being stationary).
     prior_var : float
         k(x, x).
+
+    Notes
+    -----
+    Factorisations read the lower triangle of Λ̃ only, so it is never symmetrised.
+    The posterior of a block (``mean = L0 Λ̃⁻¹ ξ̃``, ``var = diag(L0 Λ̃⁻¹ L0ᵀ)``, O(m⁹)) is
+    computed when it is first asked for after an update, not at every update: a block
+    seen by k scans is then factorised once instead of k times, as OctoMap defers its
+    inner-node updates.
     """
 
     kind = "block"
@@ -154,10 +165,11 @@ class BlockState:
         self.L0 = L0
         self.xi_w = PagedRows((n,), 256, 0.0, dtype=dtype, device=device)
         self.lam_w = PagedRows((n, n), page, 0.0, dtype=dtype, device=device)
-        self._eye = torch.eye(n, dtype=dtype, device=device)
-        # Mean and variance, refreshed for the blocks each update touches.
+        # Mean and variance of the blocks whose posterior is up to date.
         self.mean = PagedRows((n,), 256, 0.0, dtype=dtype, device=device)
         self.var = PagedRows((n,), 256, self.prior_var, dtype=dtype, device=device)
+        self._stale = np.zeros(0, dtype=bool)
+        self.jitter = 0.0  # largest jitter used to factorise a Λ̃ so far
 
     def __len__(self) -> int:
         return len(self.xi_w)
@@ -165,53 +177,84 @@ class BlockState:
     def extend(self, n: int) -> None:
         """Append ``n`` blocks at the prior (Λ̃ = I, ξ̃ = 0)."""
         self.xi_w.extend(n)
-        self.lam_w.extend(n, init=self._eye)
+        self.lam_w.extend(n, diagonal=1.0)
         self.mean.extend(n)
         self.var.extend(n)
+        self._stale = np.concatenate([self._stale, np.zeros(n, dtype=bool)])
 
-    def fuse(self, rows: np.ndarray, dxi_w: torch.Tensor, dlam_w: torch.Tensor) -> float:
-        """Eqs. 17-18 in the whitened basis, then refresh mean and variance.
+    @property
+    def n_stale(self) -> int:
+        """Blocks whose posterior waits for :meth:`refresh`."""
+        return int(self._stale.sum())
+
+    def add(self, rows: np.ndarray, Ut: torch.Tensor, xi_w: torch.Tensor) -> None:
+        """Eqs. 17-18 in the whitened basis, for a batch of local GPs.
 
         Parameters
         ----------
-        rows : (R,) int64
-            Distinct block rows.
-        dxi_w : (R, m³) tensor
-            Sum over this scan's GPs of ``L0ᵀ Σ_t⁻¹ μ_t``.
-        dlam_w : (R, m³, m³) tensor
-            Sum of ``L0ᵀ (Σ_t⁻¹ − K**⁻¹) L0``.
-
-        Returns
-        -------
-        float
-            Largest jitter used to factorise Λ̃.
+        rows : (B,) int64
+            Block row of each GP (several GPs may share a block).
+        Ut : (B, m³, n) tensor
+            From :func:`~gpmap3d.localgp.whitened_information`: GP ``b`` adds
+            ``Ut[b] Ut[b]ᵀ = L0ᵀ (Σ_b⁻¹ − K**⁻¹) L0`` to Λ̃ of its block.
+        xi_w : (B, m³) tensor
+            ``L0ᵀ Σ_b⁻¹ μ_b``, added to ξ̃.
         """
-        lam = self.lam_w.gather(rows) + dlam_w
-        lam = 0.5 * (lam + lam.transpose(-1, -2))
-        xi = self.xi_w.gather(rows) + dxi_w
-        self.lam_w.set(rows, lam)
-        self.xi_w.set(rows, xi)
-        mean, var, jitter = self._posterior(lam, xi)
-        self.mean.set(rows, mean)
-        self.var.set(rows, var)
-        return float(jitter.max()) if len(jitter) else 0.0
+        rows = np.asarray(rows, dtype=np.int64)
+        W = Ut.transpose(-1, -2)  # (B, n, m³)
+        order = np.argsort(rows, kind="stable")
+        uniq, first = np.unique(rows[order], return_index=True)
+        bounds = np.append(first, len(order))
+        for r, a, b in zip(uniq, bounds[:-1], bounds[1:], strict=True):
+            sel = torch.as_tensor(order[a:b], device=W.device)
+            Wr = W[sel].reshape(-1, self.n_cells)  # (k·n, m³); padding rows are 0
+            page, slot = divmod(int(r), self.lam_w.page)
+            # Λ̃ += Σ_k Ut Utᵀ as one rank-(k·n) update, in place in the page.
+            self.lam_w.pages[page][slot].addmm_(Wr.T, Wr)
+            xpage, xslot = divmod(int(r), self.xi_w.page)
+            self.xi_w.pages[xpage][xslot] += xi_w[sel].sum(0)
+        self._stale[uniq] = True
+
+    def refresh(self, rows: np.ndarray | None = None) -> int:
+        """Compute the deferred posterior of the stale blocks among ``rows`` (all if None).
+
+        Returns the number of blocks refreshed.
+        """
+        stale = np.flatnonzero(self._stale) if rows is None else np.unique(rows)
+        stale = stale[self._stale[stale]]
+        for r in stale:
+            page, slot = divmod(int(r), self.lam_w.page)
+            lam = self.lam_w.pages[page][slot]
+            xpage, xslot = divmod(int(r), self.xi_w.page)
+            mean, var, jitter = self._posterior(lam, self.xi_w.pages[xpage][xslot])
+            self.mean.set(np.array([r]), mean[None])
+            self.var.set(np.array([r]), var[None])
+            self.jitter = max(self.jitter, float(jitter))
+        self._stale[stale] = False
+        return len(stale)
 
     def _posterior(self, lam_w, xi_w):
         # f = L0 g with g ~ N(Λ̃⁻¹ ξ̃, Λ̃⁻¹):  mean = L0 Λ̃⁻¹ ξ̃,  cov = L0 Λ̃⁻¹ L0ᵀ.
-        R, jitter = cholesky_jitter(lam_w, what="block information")
-        mean = (self.L0 @ torch.cholesky_solve(xi_w[..., None], R))[..., 0]
-        T = torch.linalg.solve_triangular(R, self.L0.T.expand_as(R), upper=False)  # R⁻¹ L0ᵀ
-        var = (T * T).sum(-2).clamp(max=self.prior_var)
-        return mean, var, jitter
+        # One block at a time: 2-D factorisations and solves run at BLAS speed, while a
+        # batched solve would copy L0 once per block.
+        # The factorisation reads the lower triangle only, so Λ̃ is not symmetrised.
+        R, jitter = cholesky_jitter(lam_w[None], what="block information")
+        R = R[0]
+        mean = self.L0 @ torch.cholesky_solve(xi_w[:, None], R)[:, 0]
+        T = torch.linalg.solve_triangular(R, self.L0.T, upper=False)  # R⁻¹ L0ᵀ
+        var = torch.linalg.vector_norm(T, dim=0).square_().clamp_(max=self.prior_var)
+        return mean, var, jitter[0]
 
     def mean_var(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Fused mean and variance (R, m³) of whole blocks."""
+        self.refresh(rows)
         return self.mean.gather(rows), self.var.gather(rows)
 
     def cell_mean_var(
         self, rows: np.ndarray, cols: np.ndarray
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Fused mean and variance (R,) of single cells."""
+        self.refresh(rows)
         return self.mean.gather_elements(rows, cols), self.var.gather_elements(rows, cols)
 
     def information(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -220,6 +263,7 @@ class BlockState:
         ``Λ = L0⁻ᵀ Λ̃ L0⁻¹``, ``ξ = L0⁻ᵀ ξ̃``; for inspection and tests (ill-conditioned).
         """
         lam_w = self.lam_w.gather(rows)
+        lam_w = torch.tril(lam_w) + torch.tril(lam_w, -1).transpose(-1, -2)
         L0 = self.L0.expand_as(lam_w)
         A = torch.linalg.solve_triangular(L0.transpose(-1, -2), lam_w, upper=True)  # L0⁻ᵀ Λ̃
         # Λ = A L0⁻¹, so Λᵀ = L0⁻ᵀ Aᵀ.

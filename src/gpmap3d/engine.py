@@ -12,6 +12,7 @@ its factor are shared, and the numbers stay small.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Iterator, Mapping
 
@@ -20,8 +21,7 @@ import torch
 
 from . import localgp
 from .blocks import Chunks
-from .config import settings
-from .kernels import Kernel
+from .kernels import Grid, Kernel
 
 __all__ = ["ScanProblem", "block_increments", "cell_increments"]
 
@@ -57,6 +57,11 @@ class ScanProblem:
         default_factory=lambda: {"predict": 0.0, "update": 0.0}
     )
     jitter: float = 0.0
+
+    @functools.cached_property
+    def cells(self) -> Grid:
+        """The block's cells as a :class:`~gpmap3d.kernels.Grid` (fast kernel evaluation)."""
+        return Grid.from_points(self.offsets)
 
     def gather(self, idx: np.ndarray):
         """Padded inputs (B, n, 3), targets (B, n), mask and block index of chunks ``idx``."""
@@ -99,7 +104,7 @@ def cell_increments(p: ScanProblem) -> tuple[torch.Tensor, torch.Tensor]:
     for idx in localgp.batch_plan(p.chunks.sizes, nbytes):
         Xb, yb, valid, block = p.gather(idx)
         gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta)
-        mean, var = localgp.predict(gps, p.offsets)
+        mean, var = localgp.predict(gps, p.cells)
         p._note_jitter(gps.jitter)
         dxi.index_add_(0, block, mean / var)
         dlam.index_add_(0, block, 1.0 / var - lam0)
@@ -110,9 +115,12 @@ def cell_increments(p: ScanProblem) -> tuple[torch.Tensor, torch.Tensor]:
 def block_increments(
     p: ScanProblem, L0: torch.Tensor
 ) -> Iterator[tuple[np.ndarray, torch.Tensor, torch.Tensor]]:
-    """Dependent prediction of every chunk, as whitened BCM block increments.
+    """Dependent prediction of every chunk, as whitened BCM information (Eqs. 17-18).
 
-    Blocks are processed in groups small enough for the memory budget.
+    Chunks are processed in batches under the memory budget; each batch yields the
+    low-rank factors of its information increments, which
+    :meth:`~gpmap3d.bcm.BlockState.add` applies in place (a Q×Q increment per chunk is
+    never formed).
 
     Parameters
     ----------
@@ -122,40 +130,25 @@ def block_increments(
 
     Yields
     ------
-    blocks : (G,) int64 ndarray
-        Indices into ``p.chunks.block_codes``.
-    dxi_w : (G, m³) tensor
-        ``Σ_chunks L0ᵀ Σ_t⁻¹ μ_t``.
-    dlam_w : (G, m³, m³) tensor
-        ``Σ_chunks L0ᵀ (Σ_t⁻¹ − K**⁻¹) L0``.
+    blocks : (B,) int64 ndarray
+        Index into ``p.chunks.block_codes`` of each chunk of the batch.
+    Ut : (B, m³, n) tensor
+        Chunk ``b`` adds ``Ut[b] Ut[b]ᵀ = L0ᵀ (Σ_b⁻¹ − K**⁻¹) L0`` to its block's Λ̃.
+    xi_w : (B, m³) tensor
+        ``L0ᵀ Σ_b⁻¹ μ_b``.
     """
     c = p.chunks
     Q = p.offsets.shape[0]
-    dtype, dev = p.X.dtype, p.X.device
-    item = torch.finfo(dtype).bits // 8
-    group = max(1, int(settings.batch_bytes // (3 * item * Q * Q)))
+    item = torch.finfo(p.X.dtype).bits // 8
 
     def nbytes(n: int) -> int:
-        return item * (4 * n * n + 4 * n * Q + Q * Q)
+        return item * (4 * n * n + 4 * n * Q)
 
-    order = np.argsort(c.chunk_block, kind="stable")
-    bounds = np.searchsorted(c.chunk_block[order], np.arange(c.n_blocks + 1))
-    for g0 in range(0, c.n_blocks, group):
-        blocks = np.arange(g0, min(g0 + group, c.n_blocks))
-        chunk_idx = order[bounds[g0] : bounds[blocks[-1] + 1]]
-        dxi = torch.zeros((len(blocks), Q), dtype=dtype, device=dev)
-        dlam = torch.zeros((len(blocks), Q, Q), dtype=dtype, device=dev)
-        for sub in localgp.batch_plan(c.sizes[chunk_idx], nbytes):
-            idx = chunk_idx[sub]
-            t0 = time.perf_counter()
-            Xb, yb, valid, block = p.gather(idx)
-            gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta, factorize=False)
-            Ut, xi, jitter = localgp.whitened_information(gps, p.offsets, L0)
-            p._note_jitter(jitter)
-            t1 = time.perf_counter()
-            local = block - g0
-            dxi.index_add_(0, local, xi)
-            dlam.index_add_(0, local, Ut @ Ut.transpose(-1, -2))
-            p.seconds["predict"] += t1 - t0
-            p.seconds["update"] += time.perf_counter() - t1
-        yield blocks, dxi, dlam
+    for idx in localgp.batch_plan(c.sizes, nbytes):
+        t0 = time.perf_counter()
+        Xb, yb, valid, _ = p.gather(idx)
+        gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta, factorize=False)
+        Ut, xi, jitter = localgp.whitened_information(gps, p.cells, L0)
+        p._note_jitter(jitter)
+        p.seconds["predict"] += time.perf_counter() - t0
+        yield c.chunk_block[idx], Ut, xi

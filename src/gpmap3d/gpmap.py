@@ -89,7 +89,8 @@ class UpdateStats:
     jitter : float
         Largest absolute jitter added to any factorised matrix (0 if none).
     predict_seconds, update_seconds, seconds : float
-        Wall time of the local GP predictions, of the BCM fusion, and in total.
+        Wall time of the local GP predictions, of the BCM fusion, and in total. Block
+        updates defer each block's posterior to its next query (see :meth:`GPMap.refresh`).
     """
 
     scan: int
@@ -360,11 +361,10 @@ class GPMap:
         else:
             rows, n_new = self._index.insert(chunks.block_codes)
             state.extend(n_new)
-            for sel, dxi_w, dlam_w in block_increments(problem, state.L0):
+            for sel, Ut, xi_w in block_increments(problem, state.L0):
                 t0 = time.perf_counter()
-                jitter = state.fuse(rows[sel], dxi_w, dlam_w)
+                state.add(rows[sel], Ut, xi_w)
                 problem.seconds["update"] += time.perf_counter() - t0
-                problem.jitter = max(problem.jitter, jitter)
         self._n_updates += 1
         stats = UpdateStats(
             scan=self._n_updates - 1,
@@ -386,6 +386,21 @@ class GPMap:
     def update_many(self, scans: Iterable) -> list[UpdateStats]:
         """Fuse a sequence of ``(points, origin)`` scans; returns the stats of each."""
         return [self.update(p, o) for p, o in scans]
+
+    def refresh(self) -> float:
+        """Compute now the posteriors that block updates defer; returns the seconds taken.
+
+        With ``update="block"`` a block's mean and variance (a factorisation of its m³×m³
+        information matrix) are computed on the first query after an update, so a block
+        that several scans touch is factorised once. This does them all now, e.g. to time
+        a whole mapping run. With ``update="cell"`` there is nothing to do.
+        """
+        t0 = time.perf_counter()
+        if isinstance(self._state, BlockState):
+            self._state.refresh()
+            if self._state.jitter > 0:
+                logger.info("block information needed jitter up to %.3g", self._state.jitter)
+        return time.perf_counter() - t0
 
     # ------------------------------------------------------------------ queries
     def _locate(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

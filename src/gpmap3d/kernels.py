@@ -28,6 +28,7 @@ from ._validation import check_positive
 from .exceptions import InputError
 
 __all__ = [
+    "Grid",
     "Hyperparameters",
     "Kernel",
     "Matern32",
@@ -37,6 +38,7 @@ __all__ = [
     "SquaredExponential",
     "ThinPlate",
     "distances",
+    "grid_distances",
     "make_kernel",
 ]
 
@@ -114,6 +116,57 @@ def distances(xa: torch.Tensor, xb: torch.Tensor) -> torch.Tensor:
     return torch.cdist(xa, xb, compute_mode="donot_use_mm_for_euclid_dist")
 
 
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """A regular grid of test points, given by its three axes.
+
+    The points are all ``(ax[i], ay[j], az[k])`` in ``"ij"`` order (``k`` fastest), the
+    order of :meth:`gpmap3d.blocks.BlockGrid.cell_offsets`. Kernels evaluate distances
+    to a grid from per-axis differences (:func:`grid_distances`), about twice as fast as
+    distances to the same points given as a list.
+
+    Attributes
+    ----------
+    axes : tuple of three (m_a,) tensors
+        Coordinates along x, y and z, metres.
+    """
+
+    axes: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+    @classmethod
+    def from_points(cls, points: torch.Tensor) -> Grid:
+        """The grid whose points are ``points (Q, 3)`` in ``"ij"`` order; raises if none is."""
+        axes = tuple(torch.unique(points[:, d]) for d in range(3))
+        grid = cls(axes)  # type: ignore[arg-type]
+        if grid.n_points != len(points) or not torch.equal(grid.points, points):
+            raise InputError("the points are not a regular grid in 'ij' order")
+        return grid
+
+    @property
+    def n_points(self) -> int:
+        return math.prod(len(a) for a in self.axes)
+
+    @property
+    def points(self) -> torch.Tensor:
+        """(Q, 3) coordinates of the grid points."""
+        return torch.cartesian_prod(*self.axes).reshape(-1, 3)
+
+
+def grid_distances(xa: torch.Tensor, grid: Grid) -> torch.Tensor:
+    """Distances (..., N, Q) from points ``xa (..., N, 3)`` to the points of ``grid``.
+
+    Squared coordinate differences are formed per axis (N·m values each) and summed by
+    broadcasting, so the full-size work is two additions and a square root.
+    """
+    ax, ay, az = grid.axes
+    dx = (xa[..., 0:1] - ax).square_()  # (..., N, mx)
+    dy = (xa[..., 1:2] - ay).square_()
+    dz = (xa[..., 2:3] - az).square_()
+    dxy = dx[..., :, None] + dy[..., None, :]  # (..., N, mx, my)
+    r2 = dxy[..., None] + dz[..., None, None, :]  # (..., N, mx, my, mz)
+    return r2.sqrt_().reshape(*xa.shape[:-1], -1)
+
+
 class Kernel:
     """Base class: ``k(xa, xb) = sigma_f**2 * correlation(|xa - xb|)``.
 
@@ -129,12 +182,20 @@ class Kernel:
         raise NotImplementedError
 
     def __call__(
-        self, xa: torch.Tensor, xb: torch.Tensor, theta: Mapping[str, torch.Tensor]
+        self, xa: torch.Tensor, xb: torch.Tensor | Grid, theta: Mapping[str, torch.Tensor]
     ) -> torch.Tensor:
-        """Covariance (..., Na, Nb) between ``xa`` (..., Na, 3) and ``xb`` (..., Nb, 3)."""
-        r = distances(xa, xb)
+        """Covariance (..., Na, Nb) between ``xa`` (..., Na, 3) and ``xb`` (..., Nb, 3).
+
+        ``xb`` may also be a :class:`Grid` (shared by every batch of ``xa``).
+        """
+        if isinstance(xb, Grid):
+            r = grid_distances(xa, xb)
+            tensors = (xa, *xb.axes)
+        else:
+            r = distances(xa, xb)
+            tensors = (xa, xb)
         if torch.is_grad_enabled() and any(
-            isinstance(v, torch.Tensor) and v.requires_grad for v in (xa, xb, *theta.values())
+            isinstance(v, torch.Tensor) and v.requires_grad for v in (*tensors, *theta.values())
         ):
             return theta["sigma_f"] ** 2 * self.correlation(r, theta)
         # No gradient needed (the mapping hot path): evaluate in place, which halves the
@@ -174,9 +235,10 @@ class Matern32(Kernel):
         return (1.0 + a) * torch.exp(-a)
 
     def correlation_(self, r, theta):
-        a = r.mul_(math.sqrt(3.0) / theta["ell_m"])
-        e = torch.neg(a).exp_()
-        return a.add_(1.0).mul_(e)
+        # Three passes over memory: na = -a, e = exp(na), e - e * na = (1 + a) e.
+        na = r.mul_(-math.sqrt(3.0) / theta["ell_m"])
+        e = torch.exp(na)
+        return torch.addcmul(e, e, na, value=-1.0, out=na)
 
 
 class Matern52(Kernel):
@@ -229,14 +291,14 @@ class Sparse(Kernel):
         return torch.where(inside, c, torch.zeros_like(c))
 
     def correlation_(self, r, theta):
-        s = r.mul_(1.0 / theta["ell_s"])
-        outside = s >= 1.0
-        s.clamp_(max=1.0)
-        t = s * (2.0 * math.pi)
-        c = torch.cos(t).add_(2.0).mul_(1.0 / 3.0)
-        c.mul_(s.neg_().add_(1.0))  # s now holds 1 - s
-        c.add_(t.sin_(), alpha=1.0 / (2.0 * math.pi))
-        return c.masked_fill_(outside, 0.0)
+        # In w = 1 - s (clamped at 0), cos 2πs = cos 2πw and sin 2πs = -sin 2πw, so
+        # c = ((2 + cos 2πw) w - 3 sin(2πw) / 2π) / 3 is exactly 0 outside the support
+        # (w = 0) without a mask: ten passes over memory instead of thirteen.
+        w = r.mul_(-1.0 / theta["ell_s"]).add_(1.0).clamp_(min=0.0)
+        t = w * (2.0 * math.pi)
+        c = torch.cos(t).add_(2.0).mul_(w)
+        c.sub_(t.sin_(), alpha=3.0 / (2.0 * math.pi))
+        return c.mul_(1.0 / 3.0)
 
 
 class ThinPlate(Kernel):

@@ -20,7 +20,7 @@ import torch
 
 from .config import settings
 from .exceptions import NumericalError
-from .kernels import Kernel
+from .kernels import Grid, Kernel
 
 __all__ = [
     "LocalGPs",
@@ -165,15 +165,21 @@ def fit(
     return LocalGPs(X, y, valid, kernel, theta, Kn, L, alpha, jitter)
 
 
-def _cross(gps: LocalGPs, Xq: torch.Tensor) -> torch.Tensor:
+def _batched(Xq: torch.Tensor | Grid) -> torch.Tensor | Grid:
+    return Xq if isinstance(Xq, Grid) or Xq.dim() == 3 else Xq[None]
+
+
+def _cross(gps: LocalGPs, Xq: torch.Tensor | Grid) -> torch.Tensor:
     """Cross-covariance (B, n, Q) between training inputs and test inputs, 0 on padding."""
-    Ks = gps.kernel(gps.X, Xq if Xq.dim() == 3 else Xq[None], gps.theta)
+    Ks = gps.kernel(gps.X, _batched(Xq), gps.theta)
+    if bool(gps.valid.all()):  # no padding in this batch: skip a full pass
+        return Ks
     pad = gps.valid.to(Ks.dtype)[:, :, None]
     return Ks.mul_(pad) if not Ks.requires_grad else Ks * pad
 
 
 def predict(
-    gps: LocalGPs, Xq: torch.Tensor, *, full_cov: bool = False
+    gps: LocalGPs, Xq: torch.Tensor | Grid, *, full_cov: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Posterior mean and variance (independent) or covariance (dependent prediction).
 
@@ -181,7 +187,7 @@ def predict(
     ----------
     gps : LocalGPs
         Fitted with ``factorize=True``.
-    Xq : (Q, 3) or (B, Q, 3) tensor
+    Xq : (Q, 3) or (B, Q, 3) tensor, or Grid
         Test inputs, shared by all GPs or one set per GP.
     full_cov : bool
         Return the full (B, Q, Q) covariance (Kim & Kim's *dependent* prediction,
@@ -201,13 +207,15 @@ def predict(
     k0 = gps.kernel.variance(gps.theta)
     floor = settings.variance_floor * k0
     if full_cov:
-        Xqb = Xq if Xq.dim() == 3 else Xq[None]
+        Xqb = _batched(Xq.points if isinstance(Xq, Grid) else Xq)
         Kss = gps.kernel(Xqb, Xqb, gps.theta)
         cov = Kss - V.transpose(-1, -2) @ V
         d = torch.diagonal(cov, dim1=-2, dim2=-1)
         return mean, cov + torch.diag_embed(d.clamp(floor, k0) - d)
     # Alg. 2.1 line 6 -> var = k** - v^T v, clamped against round-off
-    var = (k0 - (V * V).sum(1)).clamp(floor, k0)
+    # vector_norm is 3x faster than (V * V).sum(1) but has no gradient at 0.
+    vv = (V * V).sum(1) if V.requires_grad else torch.linalg.vector_norm(V, dim=1).square_()
+    var = (k0 - vv).clamp(floor, k0)
     return mean, var
 
 
@@ -235,7 +243,7 @@ def prior_factor(
 
 
 def whitened_information(
-    gps: LocalGPs, Xq: torch.Tensor, L0: torch.Tensor
+    gps: LocalGPs, Xq: torch.Tensor | Grid, L0: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Information that each GP adds to its block, in the prior-whitened basis.
 
@@ -254,7 +262,7 @@ def whitened_information(
     ----------
     gps : LocalGPs
         May be fitted with ``factorize=False``.
-    Xq : (Q, 3) tensor
+    Xq : (Q, 3) tensor or Grid
         Test cells, the same for every GP of the batch (coordinates relative to the block).
     L0 : (Q, Q) tensor
         From :func:`prior_factor` on the same ``Xq``.
@@ -269,7 +277,11 @@ def whitened_information(
         Jitter added to S.
     """
     Ks = _cross(gps, Xq)  # (B, n, Q)
-    U_T = torch.linalg.solve_triangular(L0, Ks.transpose(-1, -2), upper=False)  # (B, Q, n)
+    B, n, Q = Ks.shape
+    # One triangular solve with all B·n right-hand sides: a batched solve would broadcast
+    # L0 by copying it once per GP, and runs about 3x slower.
+    rhs = Ks.permute(2, 0, 1).reshape(Q, B * n)
+    U_T = torch.linalg.solve_triangular(L0, rhs, upper=False).reshape(Q, B, n).permute(1, 0, 2)
     S = gps.Kn - U_T.transpose(-1, -2) @ U_T  # (B, n, n)
     S = 0.5 * (S + S.transpose(-1, -2))
     Ls, jitter = cholesky_jitter(S, what="conditional training covariance")

@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	# The CPU build of torch first: a bare requirement would pull a multi-GB CUDA build.
 	$(VENV)/bin/pip install --quiet torch==2.13.0
-	$(VENV)/bin/pip install --quiet -e ".[test,octomap,eval,gpis]"
+	$(VENV)/bin/pip install --quiet -e ".[test,octomap,eval,gpis,dask]"
 	rm -f $(VENV)/.installed-*
 	touch $(STAMP)
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -13,6 +14,17 @@ from .reference import cell_centres, exact_gp, extended_block_points, training_p
 
 SPEC = "matern32*sparse"
 GAP = 0.001
+# The exact-reference tests run on every device present (CPU always; CUDA when there).
+DEVICES = pytest.mark.parametrize(
+    "device",
+    [
+        "cpu",
+        pytest.param(
+            "cuda",
+            marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device"),
+        ),
+    ],
+)
 
 
 def cells_of_block(m, key):
@@ -38,9 +50,10 @@ def assert_close(got, want, rtol=1e-8):
     np.testing.assert_allclose(got, want, rtol=rtol, atol=rtol * scale * 1e-3)
 
 
-def test_one_scan_equals_exact_gp_per_block(small_scans):
+@DEVICES
+def test_one_scan_equals_exact_gp_per_block(small_scans, device):
     points, origin = small_scans[0]
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP)
+    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, device=device)
     stats = m.update(points, origin)
     assert stats.n_chunks == stats.n_blocks == m.n_blocks and stats.jitter == 0
     for key in some_keys(m):
@@ -51,9 +64,10 @@ def test_one_scan_equals_exact_gp_per_block(small_scans):
         assert_close(got.var, var)
 
 
-def test_two_scans_equal_closed_form_cell_bcm(small_scans):
+@DEVICES
+def test_two_scans_equal_closed_form_cell_bcm(small_scans, device):
     (p1, o1), (p2, o2) = small_scans[:2]
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP)
+    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, device=device)
     m.update(p1, o1)
     m.update(p2, o2)
     lam0 = 1 / HP["sigma_f"] ** 2
@@ -71,12 +85,15 @@ def test_two_scans_equal_closed_form_cell_bcm(small_scans):
     assert both > 10  # some blocks were seen by both scans
 
 
-def test_block_update_equals_closed_form_information_fusion(small_scans):
+@DEVICES
+def test_block_update_equals_closed_form_information_fusion(small_scans, device):
     # A small lattice (3³ cells per block) keeps K** and Σ_t well conditioned for np.linalg.inv.
     res, bs = 0.005, 0.015
     hp = dict(sigma_f=0.1, ell_m=0.02, ell_s=0.05, noise_std=2e-3)
     (p1, o1), (p2, o2) = small_scans[:2]
-    m = GPMap(res, bs, hyperparameters=hp, max_points_per_gp=None, gap=GAP, update="block")
+    m = GPMap(
+        res, bs, hyperparameters=hp, max_points_per_gp=None, gap=GAP, update="block", device=device
+    )
     m.update(p1, o1)
     m.update(p2, o2)
     from .reference import kernel_matrix
@@ -100,11 +117,12 @@ def test_block_update_equals_closed_form_information_fusion(small_scans):
         np.testing.assert_allclose(xi_m, xi, rtol=1e-5, atol=1e-5 * np.abs(xi).max())
 
 
-def test_chunked_blocks_equal_bcm_of_chunk_gps(small_scans):
+@DEVICES
+def test_chunked_blocks_equal_bcm_of_chunk_gps(small_scans, device):
     """With a cap, each block fuses its random chunks as separate experts (same seeded split)."""
     points, origin = small_scans[0]
     cap = 40
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=cap, gap=GAP, seed=7)
+    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=cap, gap=GAP, seed=7, device=device)
     stats = m.update(points, origin)
     assert stats.n_chunks > stats.n_blocks and stats.max_chunk <= cap
     # Reproduce the map's split with the same seeded generator.

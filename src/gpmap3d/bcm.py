@@ -42,6 +42,11 @@ class PagedRows:
     def __len__(self) -> int:
         return self.n_rows
 
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the pages, bytes (whole pages, used or not)."""
+        return sum(p.element_size() * p.nelement() for p in self.pages)
+
     def extend(self, n: int, diagonal: float | None = None) -> None:
         """Append ``n`` rows filled with ``fill``, and ``diagonal`` on the diagonal of
         square matrix rows if given (``fill=0, diagonal=1``: identity matrices)."""
@@ -117,6 +122,11 @@ class CellState:
         self.xi.extend(n)
         self.lam.extend(n)
 
+    @property
+    def nbytes(self) -> int:
+        """Memory of the state, bytes: ξ and λ, 16 bytes per cell in float64."""
+        return self.xi.nbytes + self.lam.nbytes
+
     def fuse(self, rows: np.ndarray, dxi: torch.Tensor, dlam: torch.Tensor) -> None:
         """Eqs. 21-22: add the summed increments ``Σ μ/σ²`` and ``Σ (1/σ² − λ0)`` (R, m³)."""
         self.xi.add(rows, dxi)
@@ -183,6 +193,11 @@ class BlockState:
         self._stale = np.concatenate([self._stale, np.zeros(n, dtype=bool)])
 
     @property
+    def nbytes(self) -> int:
+        """Memory of the state, bytes: Λ̃ (m³ × m³ per block), ξ̃, mean and variance."""
+        return sum(t.nbytes for t in (self.lam_w, self.xi_w, self.mean, self.var))
+
+    @property
     def n_stale(self) -> int:
         """Blocks whose posterior waits for :meth:`refresh`."""
         return int(self._stale.sum())
@@ -214,6 +229,10 @@ class BlockState:
             xpage, xslot = divmod(int(r), self.xi_w.page)
             self.xi_w.pages[xpage][xslot] += xi_w[sel].sum(0)
         self._stale[uniq] = True
+
+    def mark_stale(self, rows: np.ndarray) -> None:
+        """Have the posterior of ``rows`` recomputed on next use (after a direct write)."""
+        self._stale[np.asarray(rows, dtype=np.int64)] = True
 
     def refresh(self, rows: np.ndarray | None = None) -> int:
         """Compute the deferred posterior of the stale blocks among ``rows`` (all if None).

@@ -153,6 +153,11 @@ class BlockIndex:
     def __len__(self) -> int:
         return len(self.codes)
 
+    @property
+    def nbytes(self) -> int:
+        """Memory of the index, bytes (24 per block)."""
+        return self.codes.nbytes + self._sorted.nbytes + self._perm.nbytes
+
     def lookup(self, codes: np.ndarray) -> np.ndarray:
         """Rows (N,) int64 of ``codes`` (N,), −1 where a code is absent."""
         codes = np.asarray(codes, dtype=np.int64)

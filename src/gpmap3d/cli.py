@@ -150,6 +150,12 @@ def _parser() -> argparse.ArgumentParser:
     mp.add_argument("files", nargs="*", help="scan files, mapped in the order given")
     mp.add_argument("--sequence", help="JSON/YAML sequence file listing scans and origins")
     mp.add_argument(
+        "--resume",
+        metavar="MAP",
+        help="continue a saved map (.gpmap) with these scans; its parameters are kept and "
+        "the map options below are ignored",
+    )
+    mp.add_argument(
         "--origin",
         type=float,
         nargs=3,
@@ -267,6 +273,21 @@ def _parser() -> argparse.ArgumentParser:
     cl.add_argument("--seed", type=int, default=0)
     cl.add_argument("--no-pictures", action="store_true")
     cl.add_argument("--no-progress", action="store_true")
+    ex = sub.add_parser(
+        "export",
+        help="export a saved map (map.gpmap) to OctoMap, a mesh or a cell cloud",
+        description="Read a map written by `gpmap3d map`/`demo` (OUT/map.gpmap) or "
+        "GPMap.save and export it.",
+    )
+    ex.add_argument("map", help="a .gpmap file")
+    ex.add_argument("--octomap", help="OctoMap file: .ot (probabilities) or .bt (binary)")
+    ex.add_argument("--mesh", help="mesh file: .ply (with variance) or .obj (colour only)")
+    ex.add_argument("--cells", help="occupied cells as a point cloud: .ply or .pcd")
+    ex.add_argument(
+        "--all-cells",
+        action="store_true",
+        help="--cells writes every known cell, not only occupied",
+    )
     sub.add_parser("config", help="print the default map parameters and numerical settings as JSON")
     return parser
 
@@ -314,7 +335,13 @@ def _run(args, scans, extra_config: dict) -> dict:
 
     from .outputs import write_map_outputs
 
-    m = _build_map(args)
+    if getattr(args, "resume", None):
+        from .gpmap import GPMap
+
+        m = GPMap.load(args.resume, device=args.device)
+        print(f"resuming {args.resume}: {m.n_updates} scans, {m.n_blocks} blocks")
+    else:
+        m = _build_map(args)
     config = {k: v for k, v in vars(args).items() if k not in ("func",)}
     config.update(extra_config)
     if args.fit:
@@ -626,6 +653,22 @@ def _config(args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    from .exceptions import InputError
+    from .gpmap import GPMap
+
+    if not (args.octomap or args.mesh or args.cells):
+        raise InputError("nothing to export: give --octomap, --mesh and/or --cells")
+    m = GPMap.load(args.map)
+    if args.octomap:
+        print(f"wrote {m.export_octomap(args.octomap)}")
+    if args.mesh:
+        print(f"wrote {m.export_mesh(args.mesh)}")
+    if args.cells:
+        print(f"wrote {m.export_cells(args.cells, occupied_only=not args.all_cells)}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (2 for bad input)."""
     args = _parser().parse_args(argv)
@@ -639,6 +682,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "reconstruct": _reconstruct,
             "study": _study,
             "cluster": _cluster,
+            "export": _export,
             "config": _config,
         }
         return commands[args.command](args)

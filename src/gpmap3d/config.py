@@ -47,6 +47,8 @@ class Settings:
         batches are faster on a CPU: temporaries above glibc's 32 MB mmap threshold are
         mapped and zeroed anew on every allocation (measured on the demo: 256 MB batches
         spend as much time in the kernel as in user code; 16 MB batches 3.7x faster).
+    dask_timeout : float
+        Seconds to wait for a Dask scheduler given by address before giving up.
     """
 
     jitter_start: float = 1e-12
@@ -57,6 +59,7 @@ class Settings:
     surface_variance_ratio: float = 0.1
     batch_bytes: int = 16 * 2**20
     max_grid_bytes: int = 4 * 2**30
+    dask_timeout: float = 10.0
 
 
 settings = Settings()

@@ -75,13 +75,87 @@ class ScanProblem:
         Xb = self.X[mem] - self.origins[block][:, None, :]
         return Xb, self.y[mem], valid, block
 
-    def _note_jitter(self, j: torch.Tensor) -> None:
-        if j.numel():
-            self.jitter = max(self.jitter, float(j.max()))
+    def subset(self, idx: np.ndarray) -> ScanProblem:
+        """The problem of chunks ``idx`` alone, with only the points and blocks they use.
+
+        This is what a distributed task receives: its chunks' training points, their
+        block origins and the shared cell offsets, not the whole scan or map.
+        ``sub.chunks.block_codes`` keeps the original block indices (into
+        ``self.chunks.block_codes``), so results map back directly.
+        """
+        c = self.chunks
+        members = c.members[idx, : int(c.sizes[idx].max())]
+        used = np.unique(members[members >= 0])
+        local = np.where(members >= 0, np.searchsorted(used, members), -1)
+        blocks, chunk_block = np.unique(c.chunk_block[idx], return_inverse=True)
+        sub = Chunks(block_codes=blocks, chunk_block=chunk_block, members=local, sizes=c.sizes[idx])
+        used_t = torch.as_tensor(used, device=self.X.device)
+        return ScanProblem(
+            X=self.X[used_t],
+            y=self.y[used_t],
+            chunks=sub,
+            origins=self.origins[torch.as_tensor(blocks, device=self.X.device)],
+            offsets=self.offsets,
+            kernel=self.kernel,
+            theta=self.theta,
+        )
 
 
-def cell_increments(p: ScanProblem) -> tuple[torch.Tensor, torch.Tensor]:
+def _cell_batch(p: ScanProblem) -> tuple[np.ndarray, torch.Tensor, torch.Tensor, float, float]:
+    """Independent prediction of all chunks of ``p`` (one batch): the per-chunk increments.
+
+    Returns the block index of each chunk (``p.chunks.block_codes``), ``μ/σ²`` and
+    ``1/σ² − λ0`` (C, m³), the largest jitter and the seconds taken. A pure function of
+    its argument, so it runs the same locally or on a worker.
+    """
+    t0 = time.perf_counter()
+    idx = np.arange(p.chunks.n_chunks)
+    Xb, yb, valid, _ = p.gather(idx)
+    gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta)
+    mean, var = localgp.predict(gps, p.cells)
+    lam0 = 1.0 / p.kernel.variance(p.theta)
+    jitter = float(gps.jitter.max()) if gps.jitter.numel() else 0.0
+    blocks = p.chunks.block_codes[p.chunks.chunk_block]
+    return blocks, mean / var, 1.0 / var - lam0, jitter, time.perf_counter() - t0
+
+
+def _block_batch(p: ScanProblem, L0: torch.Tensor):
+    """Dependent prediction of all chunks of ``p``: block index, ``Ut``, ``ξ̃`` per chunk."""
+    t0 = time.perf_counter()
+    idx = np.arange(p.chunks.n_chunks)
+    Xb, yb, valid, _ = p.gather(idx)
+    gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta, factorize=False)
+    Ut, xi, jitter = localgp.whitened_information(gps, p.cells, L0)
+    j = float(jitter.max()) if jitter.numel() else 0.0
+    blocks = p.chunks.block_codes[p.chunks.chunk_block]
+    return blocks, Ut, xi, j, time.perf_counter() - t0
+
+
+def _run_batches(p: ScanProblem, nbytes, fn, *args, executor=None) -> Iterator:
+    """Apply ``fn(subproblem, *args)`` to every batch of ``p``'s chunks, in batch order.
+
+    Locally, one batch at a time (bounded memory). With a Dask client, every batch is
+    a task holding only its own chunks' data; results are consumed in submission order,
+    so the fusion sums in the same order as a local run.
+    """
+    plan = list(localgp.batch_plan(p.chunks.sizes, nbytes))
+    if executor is None:
+        for idx in plan:
+            yield fn(p.subset(idx), *args)
+        return
+    futures = [executor.submit(fn, p.subset(idx), *args, pure=False) for idx in plan]
+    for fut in futures:
+        yield fut.result()
+
+
+def cell_increments(p: ScanProblem, executor=None) -> tuple[torch.Tensor, torch.Tensor]:
     """Independent prediction of every chunk, summed per block as BCM increments.
+
+    Parameters
+    ----------
+    p : ScanProblem
+    executor : dask.distributed.Client, optional
+        Run the batches as tasks on its cluster.
 
     Returns
     -------
@@ -94,26 +168,22 @@ def cell_increments(p: ScanProblem) -> tuple[torch.Tensor, torch.Tensor]:
     dtype, dev = p.X.dtype, p.X.device
     dxi = torch.zeros((K, Q), dtype=dtype, device=dev)
     dlam = torch.zeros((K, Q), dtype=dtype, device=dev)
-    lam0 = 1.0 / p.kernel.variance(p.theta)
     item = torch.finfo(dtype).bits // 8
 
     def nbytes(n: int) -> int:
         return item * (3 * n * n + 4 * n * Q + 4 * Q)
 
-    t0 = time.perf_counter()
-    for idx in localgp.batch_plan(p.chunks.sizes, nbytes):
-        Xb, yb, valid, block = p.gather(idx)
-        gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta)
-        mean, var = localgp.predict(gps, p.cells)
-        p._note_jitter(gps.jitter)
-        dxi.index_add_(0, block, mean / var)
-        dlam.index_add_(0, block, 1.0 / var - lam0)
-    p.seconds["predict"] += time.perf_counter() - t0
+    for blocks, a, b, jitter, seconds in _run_batches(p, nbytes, _cell_batch, executor=executor):
+        block = torch.as_tensor(blocks, device=dev)
+        dxi.index_add_(0, block, a.to(dev))
+        dlam.index_add_(0, block, b.to(dev))
+        p.jitter = max(p.jitter, jitter)
+        p.seconds["predict"] += seconds
     return dxi, dlam
 
 
 def block_increments(
-    p: ScanProblem, L0: torch.Tensor
+    p: ScanProblem, L0: torch.Tensor, executor=None
 ) -> Iterator[tuple[np.ndarray, torch.Tensor, torch.Tensor]]:
     """Dependent prediction of every chunk, as whitened BCM information (Eqs. 17-18).
 
@@ -127,6 +197,8 @@ def block_increments(
     p : ScanProblem
     L0 : (m³, m³) tensor
         Cholesky factor of the prior covariance of a block's cells.
+    executor : dask.distributed.Client, optional
+        Run the batches as tasks on its cluster.
 
     Yields
     ------
@@ -137,18 +209,16 @@ def block_increments(
     xi_w : (B, m³) tensor
         ``L0ᵀ Σ_b⁻¹ μ_b``.
     """
-    c = p.chunks
     Q = p.offsets.shape[0]
     item = torch.finfo(p.X.dtype).bits // 8
 
     def nbytes(n: int) -> int:
         return item * (4 * n * n + 4 * n * Q)
 
-    for idx in localgp.batch_plan(c.sizes, nbytes):
-        t0 = time.perf_counter()
-        Xb, yb, valid, _ = p.gather(idx)
-        gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta, factorize=False)
-        Ut, xi, jitter = localgp.whitened_information(gps, p.cells, L0)
-        p._note_jitter(jitter)
-        p.seconds["predict"] += time.perf_counter() - t0
-        yield c.chunk_block[idx], Ut, xi
+    dev = p.X.device
+    for blocks, Ut, xi, jitter, seconds in _run_batches(
+        p, nbytes, _block_batch, L0, executor=executor
+    ):
+        p.jitter = max(p.jitter, jitter)
+        p.seconds["predict"] += seconds
+        yield blocks, Ut.to(dev), xi.to(dev)

@@ -12,6 +12,7 @@ import dataclasses
 import logging
 import time
 from collections.abc import Iterable, Mapping
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -112,6 +113,31 @@ class UpdateStats:
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
+def _connect(executor):
+    """A Dask client from a client or a scheduler address (None stays None)."""
+    if executor is None or not isinstance(executor, str):
+        if executor is not None and not hasattr(executor, "submit"):
+            raise InputError(
+                f"`executor` must be a dask.distributed.Client or an address, not {executor!r}"
+            )
+        return executor
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        from .exceptions import MissingDependencyError
+
+        raise MissingDependencyError(
+            "a scheduler address needs Dask: pip install 'gpmap3d[dask]'"
+        ) from exc
+    timeout = settings.dask_timeout
+    try:
+        return Client(executor, timeout=f"{timeout}s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError(
+            f"cannot reach the Dask scheduler at {executor!r} within {timeout:g} s: {exc}"
+        ) from None
+
+
 class GPMap:
     """Gaussian-process occupancy map and surface, updated scan by scan.
 
@@ -143,6 +169,11 @@ class GPMap:
         Torch device, ``"cpu"`` (default) or ``"cuda"``.
     dtype : {"float64", "float32"}
         Precision of the GP computations (default float64).
+    executor : dask.distributed.Client or str, optional
+        Run each scan's local GPs as tasks on a Dask cluster: a client, or a scheduler
+        address such as ``"tcp://host:8786"`` (connected with a bounded wait,
+        ``config.settings.dask_timeout``). Each task gets only its chunks' points and
+        block origins; the fusion stays here. The result equals a local run. Not saved.
 
     Examples
     --------
@@ -175,6 +206,7 @@ class GPMap:
         occupancy_beta: float | None = None,
         device: str = "cpu",
         dtype: str = "float64",
+        executor=None,
     ) -> None:
         self.grid = BlockGrid(resolution, block_size)
         self.kernel = make_kernel(kernel)
@@ -198,6 +230,7 @@ class GPMap:
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise InputError("`device` is 'cuda' but torch reports no CUDA device")
         self._check_support()
+        self.executor = _connect(executor)
         self.reset()
 
     def _check_support(self) -> None:
@@ -254,6 +287,14 @@ class GPMap:
     def n_cells(self) -> int:
         """Number of predicted cells (blocks × m³)."""
         return self.n_blocks * self.grid.cells_per_block
+
+    @property
+    def nbytes(self) -> int:
+        """Memory of the map state, bytes: the BCM information of every predicted block
+        (in pages) and the block index. Cell updates keep 16 bytes per cell in float64
+        (ξ and λ); block updates keep an m³ × m³ matrix per block."""
+        state = 0 if self._state is None else self._state.nbytes
+        return state + self._index.nbytes
 
     @property
     def n_updates(self) -> int:
@@ -352,7 +393,7 @@ class GPMap:
         # 4-5. Predict each chunk on its block's cells and fuse by the BCM. Cell updates
         # touch the map only once every prediction succeeded.
         if isinstance(state, CellState):
-            dxi, dlam = cell_increments(problem)
+            dxi, dlam = cell_increments(problem, self.executor)
             t0 = time.perf_counter()
             rows, n_new = self._index.insert(chunks.block_codes)
             state.extend(n_new)
@@ -361,7 +402,7 @@ class GPMap:
         else:
             rows, n_new = self._index.insert(chunks.block_codes)
             state.extend(n_new)
-            for sel, Ut, xi_w in block_increments(problem, state.L0):
+            for sel, Ut, xi_w in block_increments(problem, state.L0, self.executor):
                 t0 = time.perf_counter()
                 state.add(rows[sel], Ut, xi_w)
                 problem.seconds["update"] += time.perf_counter() - t0
@@ -559,3 +600,150 @@ class GPMap:
             raise InputError(f"block {list(key)} has not been predicted")
         xi, lam = self._state.information(row)
         return xi[0].cpu().numpy(), lam[0].cpu().numpy()
+
+    # ------------------------------------------------------------------ persistence
+    def _params(self) -> dict:
+        """The constructor arguments that rebuild this map (without its data)."""
+        spec = self.kernel.spec
+        if repr(make_kernel(spec)) != repr(self.kernel):
+            raise InputError(
+                f"cannot save a map with kernel {self.kernel!r}: its spec {spec!r} does not "
+                "rebuild it (use a kernel given by a spec string)"
+            )
+        return {
+            "resolution": self.resolution,
+            "block_size": self.block_size,
+            "kernel": spec,
+            "hyperparameters": self.hyperparameters,
+            "gap": self.gap,
+            "max_points_per_gp": self.max_points_per_gp,
+            "update": self.update_mode,
+            "seed": self.seed,
+            "occupancy_alpha": self.occupancy_alpha,
+            "occupancy_beta": self.occupancy_beta,
+            "dtype": str(self.dtype).removeprefix("torch."),
+        }
+
+    def save(self, path) -> Path:
+        """Write the map to ``path`` (format: :mod:`gpmap3d.io.mapfile`), atomically.
+
+        Stores the parameters, the hyperparameters, the chunking generator's state and
+        the information state of every predicted block, so that :meth:`load` followed by
+        more updates gives the same map as an unbroken run. The device is not stored
+        (load chooses it).
+
+        Raises
+        ------
+        InputError
+            If the directory does not exist or is not writable (the previous file is
+            left untouched), or the kernel cannot be written as a spec string.
+        """
+        from .io.mapfile import write_map_file
+
+        K, Q = self.n_blocks, self.grid.cells_per_block
+        state = self._get_state()
+        rows = np.arange(K)
+
+        def host(t: torch.Tensor) -> np.ndarray:
+            return t.detach().cpu().numpy()
+
+        if isinstance(state, CellState):
+            arrays = {"xi": host(state.xi.gather(rows)), "lam": host(state.lam.gather(rows))}
+        else:
+            arrays = {
+                "xi_w": host(state.xi_w.gather(rows)),
+                "lam_w": host(state.lam_w.gather(rows)),
+            }
+        arrays["codes"] = self._index.codes
+        header = {
+            "params": self._params(),
+            "n_updates": self._n_updates,
+            "rng_state": self._rng.bit_generator.state,
+            "n_blocks": K,
+            "cells_per_block": Q,
+        }
+        return write_map_file(path, header, arrays)
+
+    @classmethod
+    def load(cls, path, *, device: str = "cpu") -> GPMap:
+        """Read a map written by :meth:`save`.
+
+        Raises
+        ------
+        FileFormatError
+            If the file is missing, truncated, corrupted, foreign, of a newer format
+            version, or inconsistent; no partial map is ever returned.
+        """
+        from .exceptions import FileFormatError
+        from .io.mapfile import read_map_file
+
+        header, arrays = read_map_file(path)
+        try:
+            m = cls(**header["params"], device=device)
+            m._rng.bit_generator.state = header["rng_state"]
+        except (InputError, TypeError, ValueError, KeyError) as exc:
+            raise FileFormatError(f"{path}: invalid map parameters: {exc}") from None
+        if header["cells_per_block"] != m.grid.cells_per_block:
+            raise FileFormatError(f"{path}: cells per block do not match resolution/block size")
+        codes = arrays["codes"].astype(np.int64)
+        if len(np.unique(codes)) != len(codes):
+            raise FileFormatError(f"{path}: duplicate block codes")
+        rows, n_new = m._index.insert(codes)
+        state = m._get_state()
+        state.extend(n_new)
+
+        def dev(a: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(a, dtype=m.dtype, device=m.device)
+
+        if isinstance(state, CellState):
+            state.xi.set(rows, dev(arrays["xi"]))
+            state.lam.set(rows, dev(arrays["lam"]))
+        else:
+            state.xi_w.set(rows, dev(arrays["xi_w"]))
+            state.lam_w.set(rows, dev(arrays["lam_w"]))
+            state.mark_stale(rows)
+        m._n_updates = int(header["n_updates"])
+        return m
+
+    # ------------------------------------------------------------------ exports
+    def known_cells(self) -> tuple[CellTable, np.ndarray]:
+        """Predicted cells whose variance is below :meth:`unknown_variance`, and their occupancy.
+
+        Cells above it carry too little information to call free or occupied, and
+        exports leave them unknown.
+        """
+        c = self.cells()
+        keep = c.var < self.unknown_variance()
+        c = CellTable(c.xyz[keep], c.mean[keep], c.var[keep])
+        return c, plsc(c.mean, c.var, self.occupancy_alpha, self.occupancy_beta)
+
+    def export_octomap(self, path) -> Path:
+        """Write the occupancy of the known cells as an OctoMap ``.ot`` or ``.bt`` file.
+
+        ``.ot`` keeps each cell's probability (as OctoMap log-odds); ``.bt`` keeps only
+        occupied / free. Unknown cells (see :meth:`known_cells`) are left out, so OctoMap
+        sees them as unknown. Readable by OctoMap (``OcTree.read`` / ``readBinary``,
+        octovis).
+        """
+        from .io.export import write_octomap
+
+        cells, p = self.known_cells()
+        return write_octomap(path, cells.xyz, p, self.resolution)
+
+    def export_mesh(self, path, **mesh_options) -> Path:
+        """Write :meth:`mesh` to ``.ply`` (with a ``variance`` vertex property) or ``.obj``."""
+        from .io.export import write_mesh
+
+        return write_mesh(path, self.mesh(**mesh_options))
+
+    def export_cells(self, path, *, occupied_only: bool = True) -> Path:
+        """Write cells as a ``.ply`` or ``.pcd`` point cloud with occupancy and variance.
+
+        By default only the occupied cells (p > 0.5 and variance at most
+        :meth:`surface_variance`, as in the pictures); else every known cell.
+        """
+        from .io.export import write_cells
+
+        cells, p = self.known_cells()
+        keep = (p > 0.5) & (cells.var <= self.surface_variance()) if occupied_only else slice(None)
+        return write_cells(path, cells.xyz[keep], p[keep], cells.var[keep])

@@ -38,7 +38,8 @@ def write_map_outputs(
     config: dict | None = None,
     pictures: bool = True,
 ) -> dict:
-    """Write ``mesh.ply``, ``occupancy.npz``, ``occupied.png``, ``mesh.png`` and ``summary.json``.
+    """Write ``mesh.ply``, ``occupancy.npz``, ``map.gpmap``, ``occupied.png``, ``mesh.png``
+    and ``summary.json``.
 
     Returns the summary (cells, blocks, time per scan, mesh size, paths).
     """
@@ -58,7 +59,8 @@ def write_map_outputs(
         block_size=m.block_size,
     )
     occupied = (p > 0.5) & (cells.var <= m.surface_variance())
-    files = ["mesh.ply", "occupancy.npz"]
+    m.save(out / "map.gpmap")  # resumable: `gpmap3d map --resume`, `gpmap3d export`
+    files = ["mesh.ply", "occupancy.npz", "map.gpmap"]
     if pictures:
         plot_cells(
             cells.xyz[occupied],

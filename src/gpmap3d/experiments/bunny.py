@@ -100,11 +100,14 @@ def _octomap_mesh(band: ev.BandCells, p: np.ndarray) -> Mesh:
     return marching_cubes_cells(band.resolution, band.ijk, (p > 0.5).astype(float), level=0.5)
 
 
-def _gp_stats(s) -> dict:
+def _gp_stats(s, posterior_seconds: float) -> dict:
+    # Block updates defer each block's posterior; this experiment scores the map after
+    # every scan, so the posterior is computed then and counted as part of the update.
     return {
         "predict_seconds": s.predict_seconds,
-        "update_seconds": s.update_seconds,
-        "seconds": s.seconds,
+        "update_seconds": s.update_seconds + posterior_seconds,
+        "posterior_seconds": posterior_seconds,
+        "seconds": s.seconds + posterior_seconds,
         "blocks": s.n_blocks,
         "chunks": s.n_chunks,
         "jitter": s.jitter,
@@ -179,7 +182,8 @@ def run_bunny(cfg: BunnyConfig, progress: Callable[[str], None] | None = None) -
         rec["octomap_seconds"] = om.update(scan.points, scan.origins)
         for name, m in gps.items():
             say(f"scan {t + 1}/{len(scans)} ({scan.name}): {name.replace('_', ' ')}")
-            rec[name] = _gp_stats(m.update(scan.points, scan.origins))
+            stats = m.update(scan.points, scan.origins)
+            rec[name] = _gp_stats(stats, m.refresh())
         say(f"scan {t + 1}/{len(scans)} ({scan.name}): evaluation")
         probs = {"octomap": om.occupancy(band.xyz)}
         meshes = {"octomap": _octomap_mesh(band, probs["octomap"])}

@@ -153,3 +153,22 @@ def test_default_demo_meets_its_acceptance_criteria(tmp_path):
     assert summary["total_seconds"] < 120
     err = assert_closed_around_each_shape(out / "mesh.ply")
     assert err.max() < 2 * res and summary["mesh_error_m"]["max"] == pytest.approx(err.max())
+
+
+def test_map_resume_equals_one_run(tmp_path):
+    """`map` writes map.gpmap; `map --resume` continues it like one run of all scans."""
+    scans = synthetic.demo_scans(n_scans=3, n_rays=(16, 16), seed=4)
+    files = []
+    for i, (p, o) in enumerate(scans):
+        np.save(tmp_path / f"s{i}.npy", np.hstack([p, np.tile(o, (len(p), 1))]))
+        files.append(str(tmp_path / f"s{i}.npy"))
+    opts = ["--resolution", "0.004", "--no-progress", "--no-pictures"]
+    assert main(["map", *files, "--out", str(tmp_path / "all"), *opts]) == 0
+    assert main(["map", *files[:2], "--out", str(tmp_path / "a"), *opts]) == 0
+    resume = ["--resume", str(tmp_path / "a" / "map.gpmap")]
+    assert main(["map", files[2], "--out", str(tmp_path / "b"), *resume, *opts]) == 0
+    from gpmap3d import GPMap
+
+    one, two = GPMap.load(tmp_path / "all" / "map.gpmap"), GPMap.load(tmp_path / "b" / "map.gpmap")
+    assert one.n_updates == two.n_updates == 3
+    np.testing.assert_array_equal(one.cells().mean, two.cells().mean)

@@ -155,3 +155,39 @@ def test_loading_never_unpickles(tmp_path, small_scans):
     with pytest.raises(FileFormatError):
         GPMap.load(evil)
     assert zipfile.is_zipfile(src)  # the documented layout: a plain .npz archive
+
+
+@pytest.mark.parametrize("update", ["cell", "block"])
+def test_crop_keeps_the_region_and_spills_the_rest(tmp_path, small_scans, update):
+    m = make(update)
+    for p, o in small_scans[:2]:
+        m.update(p, o)
+    before = m.cells()
+    n0, bytes0 = m.n_blocks, m.nbytes
+    lo = before.xyz.min(0)
+    mid = 0.5 * (lo + before.xyz.max(0))
+    hi = np.array([mid[0], 10.0, 10.0])
+    dropped = m.crop(lo - 1.0, hi, spill=tmp_path / "outside.gpmap")
+    assert 0 < dropped < n0 and m.n_blocks == n0 - dropped and m.nbytes < bytes0
+    corner = m.block_keys * m.block_size
+    assert (corner[:, 0] < hi[0]).all()
+    # Kept cells are unchanged; dropped ones are back at the prior here ...
+    q = m.query(before.xyz)
+    inside = np.isin(
+        np.floor(before.xyz / m.block_size).astype(int).view([("", int)] * 3).ravel(),
+        m.block_keys.view([("", int)] * 3).ravel(),
+    )
+    np.testing.assert_array_equal(q.mean[inside], before.mean[inside])
+    np.testing.assert_array_equal(q.var[~inside], m.prior_variance)
+    # ... and kept, with their values, in the spill file.
+    spilled = GPMap.load(tmp_path / "outside.gpmap")
+    assert spilled.n_blocks == dropped
+    s = spilled.query(before.xyz[~inside])
+    np.testing.assert_array_equal(s.mean, before.mean[~inside])
+    # Mapping goes on after a crop.
+    assert m.update(*small_scans[2]).n_blocks > 0
+
+
+def test_crop_rejects_bad_boxes():
+    with pytest.raises(InputError, match="crop box"):
+        make().crop([0, 0, 0], [-1, 1, 1])

@@ -127,6 +127,15 @@ class CellState:
         """Memory of the state, bytes: ξ and λ, 16 bytes per cell in float64."""
         return self.xi.nbytes + self.lam.nbytes
 
+    def take(self, rows: np.ndarray) -> CellState:
+        """A new state holding blocks ``rows`` of this one, in that order."""
+        t = CellState(self.n_cells, self.prior_var, dtype=self.xi.dtype, device=self.xi.device)
+        t.extend(len(rows))
+        new = np.arange(len(rows))
+        t.xi.set(new, self.xi.gather(rows))
+        t.lam.set(new, self.lam.gather(rows))
+        return t
+
     def fuse(self, rows: np.ndarray, dxi: torch.Tensor, dlam: torch.Tensor) -> None:
         """Eqs. 21-22: add the summed increments ``Σ μ/σ²`` and ``Σ (1/σ² − λ0)`` (R, m³)."""
         self.xi.add(rows, dxi)
@@ -229,6 +238,21 @@ class BlockState:
             xpage, xslot = divmod(int(r), self.xi_w.page)
             self.xi_w.pages[xpage][xslot] += xi_w[sel].sum(0)
         self._stale[uniq] = True
+
+    def take(self, rows: np.ndarray) -> BlockState:
+        """A new state holding blocks ``rows`` of this one, in that order."""
+        rows = np.asarray(rows, dtype=np.int64)
+        t = BlockState(self.L0, self.prior_var, page=self.lam_w.page)
+        t.extend(len(rows))
+        for i, r in enumerate(rows):  # one m³×m³ matrix at a time: bounded memory
+            t.lam_w.set(np.array([i]), self.lam_w.gather(np.array([r])))
+        new = np.arange(len(rows))
+        t.xi_w.set(new, self.xi_w.gather(rows))
+        t.mean.set(new, self.mean.gather(rows))
+        t.var.set(new, self.var.gather(rows))
+        t._stale[:] = self._stale[rows]
+        t.jitter = self.jitter
+        return t
 
     def mark_stale(self, rows: np.ndarray) -> None:
         """Have the posterior of ``rows`` recomputed on next use (after a direct write)."""

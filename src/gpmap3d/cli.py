@@ -163,6 +163,26 @@ def _parser() -> argparse.ArgumentParser:
         help="sensor origin of every scan file (else taken from the files)",
     )
     _map_options(mp, resolution=0.002, block_size=0.02)
+    mp.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the local GPs on a Dask cluster, e.g. tcp://HOST:8786",
+    )
+    la = sub.add_parser(
+        "la3dm",
+        help="the la3dm 10 m world: GP map vs OctoMap on held-out rays, local vs Dask",
+        description="Map 8 of the 12 la3dm scans with a GP map (trained hyperparameters) "
+        "and OctoMap at 0.1 m, score both on the rays of the held-out scans 1, 4, 7, 10, "
+        "and time the GP map on a local 2-worker Dask cluster; write results.json, "
+        "report.md and figures.",
+    )
+    la.add_argument("--data", required=True, help="the la3dm folder")
+    la.add_argument("--out", required=True, help="output directory (created)")
+    la.add_argument(
+        "--world", choices=("sim_structured", "sim_unstructured"), default="sim_structured"
+    )
+    la.add_argument("--workers", type=int, default=2, help="Dask workers (default %(default)s)")
+    la.add_argument("--no-pictures", action="store_true")
     bn = sub.add_parser(
         "bunny",
         help="reproduce Kim & Kim (2014) Sec. 7 on the Stanford Bunny against OctoMap",
@@ -327,6 +347,7 @@ def _build_map(args):
         seed=args.seed,
         device=args.device,
         dtype=args.dtype,
+        executor=getattr(args, "scheduler", None),
     )
 
 
@@ -340,6 +361,10 @@ def _run(args, scans, extra_config: dict) -> dict:
 
         m = GPMap.load(args.resume, device=args.device)
         print(f"resuming {args.resume}: {m.n_updates} scans, {m.n_blocks} blocks")
+        if getattr(args, "scheduler", None):
+            from .gpmap import _connect
+
+            m.executor = _connect(args.scheduler)
     else:
         m = _build_map(args)
     config = {k: v for k, v in vars(args).items() if k not in ("func",)}
@@ -420,6 +445,30 @@ def _map(args) -> int:
     else:
         scans = [load_scan(f, args.origin) for f in args.files]
     _run(args, scans, {"inputs": args.files or [args.sequence]})
+    return 0
+
+
+def _la3dm(args) -> int:
+    from .experiments.la3dm import LA3DMConfig, run_la3dm
+
+    t0 = time.perf_counter()
+    r = run_la3dm(
+        LA3DMConfig(
+            data=args.data,
+            out=args.out,
+            world=args.world,
+            dask_workers=args.workers,
+            pictures=not args.no_pictures,
+        ),
+        progress=lambda msg: print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True),
+    )
+    for k, sc in r["scores"].items():
+        print(f"{k:20s} AUC {sc['auc']:.3f} F1 {sc['f1']:.3f} Brier {sc['brier']:.3f}")
+    t = r["totals"]
+    print(
+        f"time, 8 scans: OctoMap {t['octomap_seconds']:.2f} s, GP {t['gp_seconds']:.2f} s; "
+        f"wrote results.json and report.md to {args.out}"
+    )
     return 0
 
 
@@ -679,6 +728,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "demo": _demo,
             "map": _map,
             "bunny": _bunny,
+            "la3dm": _la3dm,
             "reconstruct": _reconstruct,
             "study": _study,
             "cluster": _cluster,

@@ -143,9 +143,22 @@ def _run_batches(p: ScanProblem, nbytes, fn, *args, executor=None) -> Iterator:
         for idx in plan:
             yield fn(p.subset(idx), *args)
         return
-    futures = [executor.submit(fn, p.subset(idx), *args, pure=False) for idx in plan]
+    # A few tasks per worker thread, each a run of consecutive batches: one task per
+    # batch (~10 ms of work) would spend more time in scheduling than in computing.
+    threads = max(1, sum(executor.nthreads().values()))
+    n_tasks = max(1, min(len(plan), 4 * threads))
+    groups = np.array_split(np.arange(len(plan)), n_tasks)
+    futures = [
+        executor.submit(_run_group, fn, [p.subset(plan[i]) for i in g], args, pure=False)
+        for g in groups
+    ]
     for fut in futures:
-        yield fut.result()
+        yield from fut.result()
+
+
+def _run_group(fn, subs: list[ScanProblem], args: tuple) -> list:
+    """One distributed task: ``fn`` on several batches, in order."""
+    return [fn(sub, *args) for sub in subs]
 
 
 def cell_increments(p: ScanProblem, executor=None) -> tuple[torch.Tensor, torch.Tensor]:

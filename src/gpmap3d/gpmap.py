@@ -601,6 +601,58 @@ class GPMap:
         xi, lam = self._state.information(row)
         return xi[0].cpu().numpy(), lam[0].cpu().numpy()
 
+    # ------------------------------------------------------------------ memory
+    def crop(self, lo, hi, *, spill=None) -> int:
+        """Keep only the blocks that overlap the box ``[lo, hi]``; drop (or spill) the rest.
+
+        The memory policy: a map stores only predicted blocks, so it grows with the
+        observed volume, not the bounding box; ``crop`` bounds it to a region of interest
+        (e.g. around a robot). Later scans may predict dropped blocks again, from the
+        prior.
+
+        Parameters
+        ----------
+        lo, hi : array_like, (3,)
+            Corners of the region of interest, metres.
+        spill : path-like, optional
+            Write the dropped blocks first, as a map file of their own (:meth:`save`
+            format), loadable with :meth:`load` for queries and exports.
+
+        Returns
+        -------
+        int
+            Number of blocks dropped.
+        """
+        lo = np.asarray(lo, dtype=np.float64).reshape(3)
+        hi = np.asarray(hi, dtype=np.float64).reshape(3)
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+            raise InputError(f"crop box must be finite with lo <= hi, got {lo}, {hi}")
+        if self._state is None or self.n_blocks == 0:
+            return 0
+        corner = self.block_keys * self.block_size
+        keep = np.all((corner + self.block_size > lo) & (corner < hi), axis=1)
+        if keep.all():
+            return 0
+        drop = np.flatnonzero(~keep)
+        if spill is not None:
+            self._subset(drop).save(spill)
+        kept = np.flatnonzero(keep)
+        self._index, self._state = self._index_of(kept), self._state.take(kept)
+        return len(drop)
+
+    def _index_of(self, rows: np.ndarray) -> BlockIndex:
+        index = BlockIndex()
+        index.insert(self._index.codes[rows])
+        return index
+
+    def _subset(self, rows: np.ndarray) -> GPMap:
+        """A map holding blocks ``rows`` of this one (same parameters and counters)."""
+        sub = GPMap(**self._params(), device=str(self.device))
+        sub._rng.bit_generator.state = self._rng.bit_generator.state
+        sub._n_updates = self._n_updates
+        sub._index, sub._state = self._index_of(rows), self._state.take(rows)
+        return sub
+
     # ------------------------------------------------------------------ persistence
     def _params(self) -> dict:
         """The constructor arguments that rebuild this map (without its data)."""

@@ -1,0 +1,37 @@
+"""The la3dm benchmark (issue 7): GP map vs OctoMap on a 10 m world, local vs Dask.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_la3dm.py --data ../shared/data/la3dm --out la3dm_out \\
+        [--world sim_structured]
+
+Runs ``gpmap3d.experiments.la3dm.run_la3dm`` (the code behind ``gpmap3d la3dm``) and
+prints the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from gpmap3d.experiments.la3dm import LA3DMConfig, run_la3dm
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="../shared/data/la3dm")
+    ap.add_argument("--out", default="la3dm_out")
+    ap.add_argument("--world", default="sim_structured")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    run_la3dm(
+        LA3DMConfig(data=args.data, out=args.out, world=args.world),
+        progress=lambda m: print(f"[{time.perf_counter() - t0:6.1f} s] {m}", flush=True),
+    )
+    print(open(f"{args.out}/report.md", encoding="utf-8").read())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

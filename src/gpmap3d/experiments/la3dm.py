@@ -1,0 +1,276 @@
+"""A larger real benchmark: the la3dm worlds (10 m, 12 scans), GP map against OctoMap.
+
+Protocol (documented choices, as the data set prescribes none for held-out scoring):
+
+- scans 1, 4, 7 and 10 are held out (one per sensor origin); the other 8 are mapped;
+- 0.1 m cells (the la3dm and GPOctoMap setting), 1 m blocks (10³ cells, as on the
+  bunny), 100-point chunks; the virtual empty point one cell (0.1 m) before each hit;
+- hits beyond 8 m are dropped for the GP map; OctoMap gets every hit with
+  ``max_range = 8`` (la3dm's ``max_range``: longer rays carve free space up to 8 m);
+- hyperparameters trained by the sum of block log marginal likelihoods, from
+  σ_f = 1, ℓ_m = 1, ℓ_s = 2, σ_n = 0.05 m;
+- labels: each held-out hit (within 8 m) is occupied; two points drawn uniformly on its
+  ray, at least two cells before the hit, are free. Unknown cells count as p = 0.5;
+- the PLSC is the default, and also calibrated (α, β by maximum likelihood) on labels
+  drawn the same way from the *mapped* scans, never the held-out ones;
+- the same GP map is also built on a local Dask cluster of 2 worker processes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .. import evaluation as ev
+from .._machine import describe
+from ..baselines import OctoMapBaseline
+from ..datasets.la3dm import heldout_labels, load_la3dm, within_range
+from ..gpmap import GPMap
+from ..outputs import write_json
+
+__all__ = ["LA3DMConfig", "run_la3dm"]
+
+
+@dataclasses.dataclass
+class LA3DMConfig:
+    """Settings of the la3dm benchmark (defaults: the protocol of the module docstring)."""
+
+    data: str
+    out: str
+    world: str = "sim_structured"
+    heldout: tuple[int, ...] = (1, 4, 7, 10)
+    resolution: float = 0.1
+    block_size: float = 1.0
+    max_range: float = 8.0
+    gap: float = 0.1
+    max_points_per_gp: int | None = 100
+    init_hyperparameters: dict = dataclasses.field(
+        default_factory=lambda: {"sigma_f": 1.0, "ell_m": 1.0, "ell_s": 2.0, "noise_std": 0.05}
+    )
+    train_blocks: int = 256
+    dask_workers: int = 2
+    seed: int = 0
+    pictures: bool = True
+
+
+def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -> dict:
+    """Run the benchmark; write ``results.json``, ``report.md`` and figures to ``cfg.out``."""
+    say = progress or (lambda msg: None)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_all = time.perf_counter()
+    scans = load_la3dm(cfg.data, cfg.world)
+    mapped = [s for i, s in enumerate(scans, 1) if i not in cfg.heldout]
+    held = [within_range(s, cfg.max_range) for i, s in enumerate(scans, 1) if i in cfg.heldout]
+    gp_scans = [within_range(s, cfg.max_range) for s in mapped]
+    xyz, labels = heldout_labels(held, 2 * cfg.resolution, seed=cfg.seed)
+    cal_xyz, cal_labels = heldout_labels(gp_scans, 2 * cfg.resolution, seed=cfg.seed + 1)
+
+    common = dict(
+        resolution=cfg.resolution,
+        block_size=cfg.block_size,
+        gap=cfg.gap,
+        max_points_per_gp=cfg.max_points_per_gp,
+        seed=cfg.seed,
+    )
+    say("training hyperparameters")
+    fit = GPMap(**common, hyperparameters=cfg.init_hyperparameters).fit_hyperparameters(
+        [(s.points, s.origins) for s in gp_scans], max_blocks=cfg.train_blocks
+    )
+    hp = fit.hyperparameters
+
+    say("OctoMap")
+    om = OctoMapBaseline(cfg.resolution, max_range=cfg.max_range)
+    om_seconds = [om.update(s.points, s.origins) for s in mapped]
+    say("GP map (local)")
+    m = GPMap(**common, hyperparameters=hp)
+    gp_stats = [m.update(s.points, s.origins) for s in gp_scans]
+
+    say(f"GP map on a local Dask cluster of {cfg.dask_workers} workers")
+    dask = _dask_run(common, hp, gp_scans, cfg.dask_workers, m)
+
+    p_om = om.occupancy(xyz)
+    p_gp = m.occupancy(xyz)
+    scores = {
+        "octomap": ev.occupancy_scores(p_om, labels).as_dict(),
+        "gp_cell": ev.occupancy_scores(p_gp, labels).as_dict(),
+    }
+    alpha0, beta0 = m.occupancy_alpha, m.occupancy_beta
+    alpha, beta = m.fit_occupancy(cal_xyz, cal_labels)
+    p_cal = m.occupancy(xyz)
+    scores["gp_cell_calibrated"] = ev.occupancy_scores(p_cal, labels).as_dict()
+    results = {
+        "config": dataclasses.asdict(cfg),
+        "machine": describe(),
+        "hyperparameters": hp,
+        "training": {"seconds": fit.seconds, "blocks": fit.n_blocks, "lml": fit.history[-1]},
+        "points": {
+            "mapped_hits": int(sum(len(s.points) for s in mapped)),
+            "gp_hits_within_range": int(sum(len(s.points) for s in gp_scans)),
+            "test_points": len(labels),
+            "test_occupied": int(labels.sum()),
+        },
+        "plsc": {"default": [alpha0, beta0], "calibrated": [alpha, beta]},
+        "per_scan": [
+            {
+                "scan": i,
+                "octomap_seconds": o,
+                "gp_seconds": g.seconds,
+                "gp_blocks": g.n_blocks,
+                "gp_chunks": g.n_chunks,
+            }
+            for i, o, g in zip(
+                [i for i in range(1, 13) if i not in cfg.heldout], om_seconds, gp_stats, strict=True
+            )
+        ],
+        "totals": {
+            "octomap_seconds": float(sum(om_seconds)),
+            "gp_seconds": float(sum(g.seconds for g in gp_stats)),
+            "gp_over_octomap": float(sum(g.seconds for g in gp_stats) / sum(om_seconds)),
+            "gp_blocks": m.n_blocks,
+            "gp_cells": m.n_cells,
+            "gp_state_mb": m.nbytes / 2**20,
+            "octomap_leaves": om.n_leaves,
+        },
+        "dask": dask,
+        "scores": scores,
+    }
+    if cfg.pictures:
+        say("figures")
+        results["figures"] = _figures(out, m, om, xyz, labels, {"OctoMap": p_om, "GP map": p_gp})
+    results["seconds"] = time.perf_counter() - t_all
+    write_json(out / "results.json", results)
+    (out / "report.md").write_text(_report(results), encoding="utf-8")
+    return results
+
+
+def _dask_run(common: dict, hp: dict, scans, workers: int, local: GPMap) -> dict:
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        return {"skipped": "dask[distributed] is not installed"}
+    with (
+        LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        GPMap(**common, hyperparameters=hp, executor=client).update(
+            scans[0].points[:200], scans[0].origins[:200]
+        )  # warm the workers up (imports, first calls)
+        m = GPMap(**common, hyperparameters=hp, executor=client)
+        t0 = time.perf_counter()
+        for s in scans:
+            m.update(s.points, s.origins)
+        seconds = time.perf_counter() - t0
+    a, b = local.cells(), m.cells()
+    return {
+        "workers": workers,
+        "threads_per_worker": 1,
+        "seconds": seconds,
+        "max_abs_mean_difference": float(np.abs(a.mean - b.mean).max()),
+        "max_rel_var_difference": float(np.abs(a.var / b.var - 1).max()),
+    }
+
+
+def _figures(out: Path, m: GPMap, om: OctoMapBaseline, xyz, labels, probs: dict) -> dict:
+    from ..viz import Layer, plot_curves, plot_panels
+
+    cells, p = m.known_cells()
+    occ = (p > 0.5) & (cells.var <= m.surface_variance())
+    lo, hi = cells.xyz.min(0), cells.xyz.max(0)
+    grid = ev.lattice_cells(lo, hi, m.resolution)[0]
+    p_om = om.occupancy(grid)
+    g_occ = grid[p_om > 0.5]
+    plot_panels(
+        [
+            ("OctoMap: occupied leaves (p > 0.5)", [Layer(g_occ, values=g_occ[:, 2], size=1.0)]),
+            (
+                "GP map: occupied cells (p > 0.5, low variance)",
+                [Layer(cells.xyz[occ], values=cells.xyz[occ, 2], size=1.0)],
+            ),
+        ],
+        out / "fig_maps.png",
+        label="height z (m)",
+        cmap="viridis",
+        view=(55.0, -60.0),
+    )
+    curves = []
+    for name, pr in probs.items():
+        fpr, tpr = ev.roc_curve(pr, labels)
+        curves.append((f"{name} (AUC {ev.occupancy_scores(pr, labels).auc:.3f})", fpr, tpr))
+    plot_curves(
+        curves,
+        out / "fig_roc.png",
+        xlabel="false positive rate",
+        ylabel="true positive rate",
+        title="held-out rays (scans 1, 4, 7, 10)",
+        diagonal=True,
+    )
+    return {"maps": "fig_maps.png", "roc": "fig_roc.png"}
+
+
+def _report(r: dict) -> str:
+    t, sc, mc, d = r["totals"], r["scores"], r["machine"], r["dask"]
+    hp = r["hyperparameters"]
+    lines = [
+        f"# la3dm {r['config']['world']}: GP map vs OctoMap",
+        "",
+        f"Machine: {mc['nproc']} cores, {mc['cpu']}, torch {mc['torch']}. "
+        f"Whole run {r['seconds']:.0f} s.",
+        "",
+        f"{r['points']['mapped_hits']} hits mapped (8 scans; {r['points']['gp_hits_within_range']} "
+        f"within 8 m for the GP map); {r['points']['test_points']} held-out test points "
+        f"({r['points']['test_occupied']} occupied). Hyperparameters trained in "
+        f"{r['training']['seconds']:.1f} s: "
+        + ", ".join(f"{k} {v:.4g}" for k, v in hp.items())
+        + ".",
+        "",
+        "| map | ROC AUC | accuracy | F1 | Brier | known | time, 8 scans (s) | / OctoMap |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    times = {
+        "octomap": t["octomap_seconds"],
+        "gp_cell": t["gp_seconds"],
+        "gp_cell_calibrated": t["gp_seconds"],
+    }
+    names = {
+        "octomap": "OctoMap",
+        "gp_cell": "GP map, cell updates (default PLSC)",
+        "gp_cell_calibrated": "GP map, PLSC calibrated on the mapped scans",
+    }
+    for k, s in sc.items():
+        lines.append(
+            f"| {names[k]} | {s['auc']:.3f} | {s['accuracy']:.3f} | {s['f1']:.3f} | "
+            f"{s['brier']:.3f} | {s['known_fraction']:.2f} | {times[k]:.2f} | "
+            f"{times[k] / t['octomap_seconds']:.0f}× |"
+        )
+    if "seconds" in d:
+        lines += [
+            "",
+            f"Dask, {d['workers']} local worker processes ({d['threads_per_worker']} thread each): "
+            f"{d['seconds']:.2f} s against {t['gp_seconds']:.2f} s in one process; largest "
+            f"difference from the local map: mean {d['max_abs_mean_difference']:.1e} m, "
+            f"variance {d['max_rel_var_difference']:.1e} relative.",
+        ]
+    lines += [
+        "",
+        "| scan | OctoMap (s) | GP (s) | GP blocks | GP chunks |",
+        "|---|---|---|---|---|",
+    ]
+    for s in r["per_scan"]:
+        lines.append(
+            f"| {s['scan']} | {s['octomap_seconds']:.3f} | {s['gp_seconds']:.2f} | "
+            f"{s['gp_blocks']} | {s['gp_chunks']} |"
+        )
+    if "figures" in r:
+        lines += ["", "![maps](fig_maps.png)", "", "![ROC](fig_roc.png)"]
+    return "\n".join(lines) + "\n"

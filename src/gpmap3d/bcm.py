@@ -95,6 +95,29 @@ class PagedRows:
             self.pages[p][slots] = values[sel]
 
 
+def add_gram_lower_(C: torch.Tensor, W: torch.Tensor, pieces: int = 4) -> None:
+    """``C += Wᵀ W`` on the lower block triangle of ``C`` only, in place.
+
+    Parameters
+    ----------
+    C : (Q, Q) tensor
+    W : (k, Q) tensor
+    pieces : int
+        ``C`` is cut into ``pieces × pieces`` tiles and only the tiles on or below the
+        diagonal are updated: (pieces + 1) / (2 pieces) of the flops of one GEMM (torch
+        has no ``syrk``). The strict upper triangle is then stale: every reader of the
+        block information uses the lower one.
+    """
+    Q = C.shape[0]
+    edges = [round(i * Q / pieces) for i in range(pieces + 1)]
+    for i in range(pieces):
+        a, b = edges[i], edges[i + 1]
+        Wi = W[:, a:b]
+        for j in range(i + 1):
+            c, d = edges[j], edges[j + 1]
+            C[a:b, c:d].addmm_(Wi.T, W[:, c:d])
+
+
 class CellState:
     """Per-cell information state: ξ and λ for every cell of every predicted block.
 
@@ -167,7 +190,8 @@ class BlockState:
 
     Notes
     -----
-    Factorisations read the lower triangle of Λ̃ only, so it is never symmetrised.
+    Only the lower triangle of each Λ̃ is kept up to date (:func:`add_gram_lower_`);
+    factorisations read the lower triangle only.
     The posterior of a block (``mean = L0 Λ̃⁻¹ ξ̃``, ``var = diag(L0 Λ̃⁻¹ L0ᵀ)``, O(m⁹)) is
     computed when it is first asked for after an update, not at every update: a block
     seen by k scans is then factorised once instead of k times, as OctoMap defers its
@@ -234,7 +258,7 @@ class BlockState:
             Wr = W[sel].reshape(-1, self.n_cells)  # (k·n, m³); padding rows are 0
             page, slot = divmod(int(r), self.lam_w.page)
             # Λ̃ += Σ_k Ut Utᵀ as one rank-(k·n) update, in place in the page.
-            self.lam_w.pages[page][slot].addmm_(Wr.T, Wr)
+            add_gram_lower_(self.lam_w.pages[page][slot], Wr)
             xpage, xslot = divmod(int(r), self.xi_w.page)
             self.xi_w.pages[xpage][xslot] += xi_w[sel].sum(0)
         self._stale[uniq] = True

@@ -187,7 +187,7 @@ def _figures(out: Path, m: GPMap, om: OctoMapBaseline, xyz, labels, probs: dict)
     cells, p = m.known_cells()
     occ = (p > 0.5) & (cells.var <= m.surface_variance())
     lo, hi = cells.xyz.min(0), cells.xyz.max(0)
-    grid = ev.lattice_cells(lo, hi, m.resolution)[0]
+    grid = ev.lattice_cells(lo, hi, m.resolution)[1]
     p_om = om.occupancy(grid)
     g_occ = grid[p_om > 0.5]
     plot_panels(

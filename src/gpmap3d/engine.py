@@ -57,6 +57,13 @@ class ScanProblem:
         default_factory=lambda: {"predict": 0.0, "update": 0.0}
     )
     jitter: float = 0.0
+    #: For a :meth:`subset`: the index of each of its blocks in the full problem.
+    block_ids: np.ndarray | None = None
+
+    def block_index(self, chunk_idx: np.ndarray) -> np.ndarray:
+        """Index in the full problem's ``chunks.block_codes`` of each chunk's block."""
+        local = self.chunks.chunk_block[chunk_idx]
+        return local if self.block_ids is None else self.block_ids[local]
 
     @functools.cached_property
     def cells(self) -> Grid:
@@ -80,15 +87,19 @@ class ScanProblem:
 
         This is what a distributed task receives: its chunks' training points, their
         block origins and the shared cell offsets, not the whole scan or map.
-        ``sub.chunks.block_codes`` keeps the original block indices (into
-        ``self.chunks.block_codes``), so results map back directly.
+        ``sub.block_ids`` maps its blocks back to this problem's.
         """
         c = self.chunks
         members = c.members[idx, : int(c.sizes[idx].max())]
         used = np.unique(members[members >= 0])
         local = np.where(members >= 0, np.searchsorted(used, members), -1)
         blocks, chunk_block = np.unique(c.chunk_block[idx], return_inverse=True)
-        sub = Chunks(block_codes=blocks, chunk_block=chunk_block, members=local, sizes=c.sizes[idx])
+        sub = Chunks(
+            block_codes=c.block_codes[blocks],
+            chunk_block=chunk_block,
+            members=local,
+            sizes=c.sizes[idx],
+        )
         used_t = torch.as_tensor(used, device=self.X.device)
         return ScanProblem(
             X=self.X[used_t],
@@ -98,50 +109,50 @@ class ScanProblem:
             offsets=self.offsets,
             kernel=self.kernel,
             theta=self.theta,
+            block_ids=blocks if self.block_ids is None else self.block_ids[blocks],
         )
 
 
-def _cell_batch(p: ScanProblem) -> tuple[np.ndarray, torch.Tensor, torch.Tensor, float, float]:
-    """Independent prediction of all chunks of ``p`` (one batch): the per-chunk increments.
+def _cell_batch(
+    p: ScanProblem, idx: np.ndarray
+) -> tuple[np.ndarray, torch.Tensor, torch.Tensor, float, float]:
+    """Independent prediction of chunks ``idx`` of ``p`` (one batch).
 
-    Returns the block index of each chunk (``p.chunks.block_codes``), ``μ/σ²`` and
+    Returns the block index of each chunk (in the full problem), ``μ/σ²`` and
     ``1/σ² − λ0`` (C, m³), the largest jitter and the seconds taken. A pure function of
-    its argument, so it runs the same locally or on a worker.
+    its arguments, so it runs the same locally or on a worker.
     """
     t0 = time.perf_counter()
-    idx = np.arange(p.chunks.n_chunks)
     Xb, yb, valid, _ = p.gather(idx)
     gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta)
     mean, var = localgp.predict(gps, p.cells)
     lam0 = 1.0 / p.kernel.variance(p.theta)
     jitter = float(gps.jitter.max()) if gps.jitter.numel() else 0.0
-    blocks = p.chunks.block_codes[p.chunks.chunk_block]
-    return blocks, mean / var, 1.0 / var - lam0, jitter, time.perf_counter() - t0
+    return p.block_index(idx), mean / var, 1.0 / var - lam0, jitter, time.perf_counter() - t0
 
 
-def _block_batch(p: ScanProblem, L0: torch.Tensor):
-    """Dependent prediction of all chunks of ``p``: block index, ``Ut``, ``ξ̃`` per chunk."""
+def _block_batch(p: ScanProblem, idx: np.ndarray, L0: torch.Tensor):
+    """Dependent prediction of chunks ``idx`` of ``p``: block index, ``Ut``, ``ξ̃`` per chunk."""
     t0 = time.perf_counter()
-    idx = np.arange(p.chunks.n_chunks)
     Xb, yb, valid, _ = p.gather(idx)
     gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta, factorize=False)
     Ut, xi, jitter = localgp.whitened_information(gps, p.cells, L0)
     j = float(jitter.max()) if jitter.numel() else 0.0
-    blocks = p.chunks.block_codes[p.chunks.chunk_block]
-    return blocks, Ut, xi, j, time.perf_counter() - t0
+    return p.block_index(idx), Ut, xi, j, time.perf_counter() - t0
 
 
 def _run_batches(p: ScanProblem, nbytes, fn, *args, executor=None) -> Iterator:
-    """Apply ``fn(subproblem, *args)`` to every batch of ``p``'s chunks, in batch order.
+    """Apply ``fn(problem, chunk_idx, *args)`` to every batch of ``p``'s chunks, in order.
 
-    Locally, one batch at a time (bounded memory). With a Dask client, every batch is
-    a task holding only its own chunks' data; results are consumed in submission order,
-    so the fusion sums in the same order as a local run.
+    Locally, one batch at a time (bounded memory). With a Dask client, the batches go
+    to tasks that hold only their own chunks' data (:meth:`ScanProblem.subset`, which
+    gathers the same values); results are consumed in submission order, so the fusion
+    sums in the same order as a local run.
     """
     plan = list(localgp.batch_plan(p.chunks.sizes, nbytes))
     if executor is None:
         for idx in plan:
-            yield fn(p.subset(idx), *args)
+            yield fn(p, idx, *args)
         return
     # A few tasks per worker thread, each a run of consecutive batches: one task per
     # batch (~10 ms of work) would spend more time in scheduling than in computing.
@@ -158,7 +169,7 @@ def _run_batches(p: ScanProblem, nbytes, fn, *args, executor=None) -> Iterator:
 
 def _run_group(fn, subs: list[ScanProblem], args: tuple) -> list:
     """One distributed task: ``fn`` on several batches, in order."""
-    return [fn(sub, *args) for sub in subs]
+    return [fn(sub, np.arange(sub.chunks.n_chunks), *args) for sub in subs]
 
 
 def cell_increments(p: ScanProblem, executor=None) -> tuple[torch.Tensor, torch.Tensor]:

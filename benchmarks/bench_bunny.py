@@ -21,10 +21,9 @@ import sys
 import time
 from pathlib import Path
 
-from gpmap3d import GPMap
-from gpmap3d.baselines import OctoMapBaseline
 from gpmap3d.datasets.stanford import load_bunny
 from gpmap3d.experiments import BunnyConfig, run_bunny
+from gpmap3d.experiments.timing import time_gpmap, time_octomap
 
 
 def main(argv=None) -> int:
@@ -42,17 +41,16 @@ def main(argv=None) -> int:
     cfg = r["config"]
     scans = load_bunny(args.data, tuple(cfg["scans"]), frac=cfg["frac"], seed=cfg["seed"])
     octo, cell = [r["totals"]["octomap_seconds"]], [r["totals"]["gp_cell_seconds"]]
+    kw = dict(
+        resolution=cfg["resolution"],
+        block_size=cfg["block_size"],
+        hyperparameters=r["hyperparameters"],
+        max_points_per_gp=cfg["max_points_per_gp"],
+        seed=cfg["seed"],
+    )
     for _ in range(args.repeats):
-        om = OctoMapBaseline(cfg["resolution"])
-        octo.append(sum(om.update(s.points, s.origins) for s in scans))
-        m = GPMap(
-            cfg["resolution"],
-            cfg["block_size"],
-            hyperparameters=r["hyperparameters"],
-            max_points_per_gp=cfg["max_points_per_gp"],
-            seed=cfg["seed"],
-        )
-        cell.append(sum(m.update(s.points, s.origins).seconds for s in scans))
+        octo.append(time_octomap(scans, cfg["resolution"])["seconds"])
+        cell.append(time_gpmap(scans, **kw)["seconds"])
     ratios = [c / o for c, o in zip(cell, octo, strict=True)]
     timing = {
         "octomap_seconds": octo,

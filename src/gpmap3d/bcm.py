@@ -61,6 +61,11 @@ class PagedRows:
                 torch.diagonal(p, dim1=-2, dim2=-1).fill_(diagonal)
             self.pages.append(p)
 
+    def row(self, r: int) -> torch.Tensor:
+        """Row ``r`` as a view into its page (writes go to the table)."""
+        page, slot = divmod(int(r), self.page)
+        return self.pages[page][slot]
+
     def _split(self, rows: np.ndarray):
         rows = np.asarray(rows, dtype=np.int64)
         page_of = rows // self.page
@@ -256,11 +261,9 @@ class BlockState:
         for r, a, b in zip(uniq, bounds[:-1], bounds[1:], strict=True):
             sel = torch.as_tensor(order[a:b], device=W.device)
             Wr = W[sel].reshape(-1, self.n_cells)  # (k·n, m³); padding rows are 0
-            page, slot = divmod(int(r), self.lam_w.page)
             # Λ̃ += Σ_k Ut Utᵀ as one rank-(k·n) update, in place in the page.
-            add_gram_lower_(self.lam_w.pages[page][slot], Wr)
-            xpage, xslot = divmod(int(r), self.xi_w.page)
-            self.xi_w.pages[xpage][xslot] += xi_w[sel].sum(0)
+            add_gram_lower_(self.lam_w.row(r), Wr)
+            self.xi_w.row(r).add_(xi_w[sel].sum(0))
         self._stale[uniq] = True
 
     def take(self, rows: np.ndarray) -> BlockState:
@@ -269,7 +272,7 @@ class BlockState:
         t = BlockState(self.L0, self.prior_var, page=self.lam_w.page)
         t.extend(len(rows))
         for i, r in enumerate(rows):  # one m³×m³ matrix at a time: bounded memory
-            t.lam_w.set(np.array([i]), self.lam_w.gather(np.array([r])))
+            t.lam_w.row(i).copy_(self.lam_w.row(r))
         new = np.arange(len(rows))
         t.xi_w.set(new, self.xi_w.gather(rows))
         t.mean.set(new, self.mean.gather(rows))
@@ -290,12 +293,9 @@ class BlockState:
         stale = np.flatnonzero(self._stale) if rows is None else np.unique(rows)
         stale = stale[self._stale[stale]]
         for r in stale:
-            page, slot = divmod(int(r), self.lam_w.page)
-            lam = self.lam_w.pages[page][slot]
-            xpage, xslot = divmod(int(r), self.xi_w.page)
-            mean, var, jitter = self._posterior(lam, self.xi_w.pages[xpage][xslot])
-            self.mean.set(np.array([r]), mean[None])
-            self.var.set(np.array([r]), var[None])
+            mean, var, jitter = self._posterior(self.lam_w.row(r), self.xi_w.row(r))
+            self.mean.row(r).copy_(mean)
+            self.var.row(r).copy_(var)
             self.jitter = max(self.jitter, float(jitter))
         self._stale[stale] = False
         return len(stale)

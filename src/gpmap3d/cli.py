@@ -359,12 +359,8 @@ def _run(args, scans, extra_config: dict) -> dict:
     if getattr(args, "resume", None):
         from .gpmap import GPMap
 
-        m = GPMap.load(args.resume, device=args.device)
+        m = GPMap.load(args.resume, device=args.device, executor=args.scheduler)
         print(f"resuming {args.resume}: {m.n_updates} scans, {m.n_blocks} blocks")
-        if getattr(args, "scheduler", None):
-            from .gpmap import _connect
-
-            m.executor = _connect(args.scheduler)
     else:
         m = _build_map(args)
     config = {k: v for k, v in vars(args).items() if k not in ("func",)}

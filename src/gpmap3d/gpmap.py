@@ -717,8 +717,8 @@ class GPMap:
         return write_map_file(path, header, arrays)
 
     @classmethod
-    def load(cls, path, *, device: str = "cpu") -> GPMap:
-        """Read a map written by :meth:`save`.
+    def load(cls, path, *, device: str = "cpu", executor=None) -> GPMap:
+        """Read a map written by :meth:`save`; ``device`` and ``executor`` as in the constructor.
 
         Raises
         ------
@@ -735,6 +735,7 @@ class GPMap:
             m._rng.bit_generator.state = header["rng_state"]
         except (InputError, TypeError, ValueError, KeyError) as exc:
             raise FileFormatError(f"{path}: invalid map parameters: {exc}") from None
+        m.executor = _connect(executor)  # outside: a scheduler error is not a file error
         if header["cells_per_block"] != m.grid.cells_per_block:
             raise FileFormatError(f"{path}: cells per block do not match resolution/block size")
         codes = arrays["codes"].astype(np.int64)

@@ -114,7 +114,7 @@ def write_cells(path: str | os.PathLike, xyz: np.ndarray, p: np.ndarray, var: np
         v = np.empty(len(xyz), dtype=props)
         v["x"], v["y"], v["z"] = xyz.T
         v["occupancy"], v["variance"] = p, var
-        rgb = variance_colours(var) if len(xyz) else np.zeros((0, 3), np.uint8)
+        rgb = variance_colours(var)
         v["red"], v["green"], v["blue"] = rgb.T
         ply = plyfile.PlyData(
             [plyfile.PlyElement.describe(v, "vertex")],

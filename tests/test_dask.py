@@ -37,9 +37,11 @@ def test_dask_map_equals_local_map(client, small_scans, update):
         assert (a.n_blocks, a.n_chunks) == (b.n_blocks, b.n_chunks)
     ca, cb = local.cells(), dist.cells()
     np.testing.assert_array_equal(ca.xyz, cb.xyz)
-    # Workers run BLAS single-threaded, so sums may round differently in the last bits.
+    # Workers run BLAS single-threaded, so sums may round differently in the last bits;
+    # a variance is k0 minus a sum, so its round-off scales with the prior variance k0.
+    k0 = HP["sigma_f"] ** 2
     np.testing.assert_allclose(cb.mean, ca.mean, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(cb.var, ca.var, rtol=1e-12)
+    np.testing.assert_allclose(cb.var, ca.var, rtol=1e-12, atol=1e-12 * k0)
 
 
 def test_scheduler_address(client, small_scans):

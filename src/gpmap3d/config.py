@@ -49,6 +49,9 @@ class Settings:
         spend as much time in the kernel as in user code; 16 MB batches 3.7x faster).
     dask_timeout : float
         Seconds to wait for a Dask scheduler given by address before giving up.
+    compiled_kernel : bool
+        Evaluate the ``matern32*sparse`` covariance on the CPU with the compiled kernel
+        (:mod:`gpmap3d.ckernel`) where it is built; False forces the torch formula.
     """
 
     jitter_start: float = 1e-12
@@ -60,13 +63,14 @@ class Settings:
     batch_bytes: int = 16 * 2**20
     max_grid_bytes: int = 4 * 2**30
     dask_timeout: float = 10.0
+    compiled_kernel: bool = True
 
 
 settings = Settings()
 
 
 @contextlib.contextmanager
-def override(**changes: float) -> Iterator[Settings]:
+def override(**changes: float | bool) -> Iterator[Settings]:
     """Temporarily change fields of :data:`settings`.
 
     Parameters

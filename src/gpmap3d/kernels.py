@@ -24,6 +24,7 @@ from collections.abc import Mapping
 
 import torch
 
+from . import ckernel
 from ._validation import check_positive
 from .exceptions import InputError
 
@@ -188,15 +189,14 @@ class Kernel:
 
         ``xb`` may also be a :class:`Grid` (shared by every batch of ``xa``).
         """
-        if isinstance(xb, Grid):
-            r = grid_distances(xa, xb)
-            tensors = (xa, *xb.axes)
-        else:
-            r = distances(xa, xb)
-            tensors = (xa, xb)
-        if torch.is_grad_enabled() and any(
+        tensors = (xa, *xb.axes) if isinstance(xb, Grid) else (xa, xb)
+        needs_grad = torch.is_grad_enabled() and any(
             isinstance(v, torch.Tensor) and v.requires_grad for v in (*tensors, *theta.values())
-        ):
+        )
+        if not needs_grad and ckernel.fits(self, xa, xb, theta):
+            return ckernel.covariance(xa, xb, theta)
+        r = grid_distances(xa, xb) if isinstance(xb, Grid) else distances(xa, xb)
+        if needs_grad:
             return theta["sigma_f"] ** 2 * self.correlation(r, theta)
         # No gradient needed (the mapping hot path): evaluate in place, which halves the
         # memory traffic of these element-wise kernels.

@@ -3,12 +3,14 @@
 #   make test   creates .venv on first use, installs gpmap3d with its test tools, runs the suite
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
-STAMP := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
+# Reinstall when the package metadata or the compiled kernel changes.
+BUILD_INPUTS := pyproject.toml setup.py src/gpmap3d/_ckernel.c
+STAMP := $(VENV)/.installed-$(shell cat $(BUILD_INPUTS) | cksum | cut -d' ' -f1)
 DEMO_OUT ?= demo_out
 
 .PHONY: demo test lint clean
 
-$(STAMP): pyproject.toml
+$(STAMP): $(BUILD_INPUTS)
 	$(PYTHON) -m venv $(VENV)
 	# The CPU build of torch first: a bare requirement would pull a multi-GB CUDA build.
 	$(VENV)/bin/pip install --quiet torch==2.13.0

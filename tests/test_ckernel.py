@@ -64,8 +64,10 @@ def test_grid_and_pairs_match_torch(sigma_f, ell_m, ell_s, scale, seed):
     for xb in (Grid(axes), X, X[:1, :9]):
         fast, slow = both(k, X, xb, th)
         np.testing.assert_allclose(fast.numpy(), slow.numpy(), rtol=1e-12, atol=atol)
-        # outside the support both are exactly 0
-        assert torch.equal(fast == 0, slow == 0)
+        # beyond the support both are exactly 0 (inside, a tiny ℓ_m may underflow either)
+        pts = xb.points if isinstance(xb, Grid) else xb
+        outside = torch.cdist(X, pts.expand(X.shape[0], -1, -1)) >= 1.0001 * ell_s
+        assert not fast[outside].any() and not slow[outside].any()
 
 
 @needs_ckernel

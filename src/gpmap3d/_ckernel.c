@@ -14,6 +14,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <omp.h>
 #include <stdint.h>
 #include <stdlib.h>
 
@@ -39,65 +40,67 @@ row(double dx2, const double *restrict d, long n, double a, double inv_ls, doubl
     }
 }
 
-/* out[p, i*my*mz + j*mz + k] = k(X[p], (ax[i], ay[j], az[k])) for p < N. */
+/* out[p, i*my*mz + j*mz + k] = k(X[p], (ax[i], ay[j], az[k])) for p < N.
+ * `scratch` holds my*mz doubles per thread. */
 static void
 grid_cov(const double *X, long N, const double *ax, long mx, const double *ay, long my,
          const double *az, long mz, double a, double inv_ls, double s2, double *out,
-         int threads)
+         double *scratch, int threads)
 {
     const long myz = my * mz, Q = mx * myz;
 #pragma omp parallel num_threads(threads)
     {
-        double *dyz = malloc(sizeof(double) * (size_t)myz);
-        if (dyz != NULL) {
+        double *dyz = scratch + (size_t)omp_get_thread_num() * (size_t)myz;
 #pragma omp for schedule(static)
-            for (long p = 0; p < N; ++p) {
-                const double x = X[3 * p], y = X[3 * p + 1], z = X[3 * p + 2];
-                for (long j = 0; j < my; ++j) {
-                    const double dy = y - ay[j];
-                    for (long k = 0; k < mz; ++k) {
-                        const double dz = z - az[k];
-                        dyz[j * mz + k] = dy * dy + dz * dz;
-                    }
-                }
-                for (long i = 0; i < mx; ++i) {
-                    const double dx = x - ax[i];
-                    row(dx * dx, dyz, myz, a, inv_ls, s2, out + p * Q + i * myz);
+        for (long p = 0; p < N; ++p) {
+            const double x = X[3 * p], y = X[3 * p + 1], z = X[3 * p + 2];
+            for (long j = 0; j < my; ++j) {
+                const double dy = y - ay[j];
+                for (long k = 0; k < mz; ++k) {
+                    const double dz = z - az[k];
+                    dyz[j * mz + k] = dy * dy + dz * dz;
                 }
             }
-            free(dyz);
+            for (long i = 0; i < mx; ++i) {
+                const double dx = x - ax[i];
+                row(dx * dx, dyz, myz, a, inv_ls, s2, out + p * Q + i * myz);
+            }
         }
     }
 }
 
-/* out[b, i, j] = k(A[b, i], B[b, j]) with B given per coordinate: Bt (nb, 3, Nb). */
+/* out[b, i, j] = k(A[b, i], B[b, j]) with B given per coordinate: Bt (nb, 3, Nb).
+ * `scratch` holds Nb doubles per thread. */
 static void
 pair_cov(const double *A, long nb, long Na, const double *Bt, long Nb, double a,
-         double inv_ls, double s2, double *out, int threads)
+         double inv_ls, double s2, double *out, double *scratch, int threads)
 {
 #pragma omp parallel num_threads(threads)
     {
-        double *d = malloc(sizeof(double) * (size_t)Nb);
-        if (d != NULL) {
+        double *d = scratch + (size_t)omp_get_thread_num() * (size_t)Nb;
 #pragma omp for schedule(static)
-            for (long bi = 0; bi < nb * Na; ++bi) {
-                const long b = bi / Na;
-                const double *p = A + 3 * bi;
-                const double *bx = Bt + 3 * Nb * b, *by = bx + Nb, *bz = by + Nb;
-                for (long j = 0; j < Nb; ++j) {
-                    const double dy = p[1] - by[j], dz = p[2] - bz[j];
-                    d[j] = dy * dy + dz * dz;
-                }
-                /* the x differences vary per j too: fold them into d, then dx2 = 0 */
-                for (long j = 0; j < Nb; ++j) {
-                    const double dx = p[0] - bx[j];
-                    d[j] += dx * dx;
-                }
-                row(0.0, d, Nb, a, inv_ls, s2, out + bi * Nb);
+        for (long bi = 0; bi < nb * Na; ++bi) {
+            const long b = bi / Na;
+            const double *p = A + 3 * bi;
+            const double *bx = Bt + 3 * Nb * b, *by = bx + Nb, *bz = by + Nb;
+            for (long j = 0; j < Nb; ++j) {
+                const double dx = p[0] - bx[j], dy = p[1] - by[j], dz = p[2] - bz[j];
+                d[j] = dx * dx + dy * dy + dz * dz;
             }
-            free(d);
+            row(0.0, d, Nb, a, inv_ls, s2, out + bi * Nb);
         }
     }
+}
+
+/* Scratch space for `threads` threads of `per_thread` doubles, or NULL with MemoryError. */
+static double *
+scratch_for(int threads, long per_thread)
+{
+    const size_t n = (size_t)threads * (size_t)(per_thread > 0 ? per_thread : 1);
+    double *s = malloc(sizeof(double) * n);
+    if (s == NULL)
+        PyErr_NoMemory();
+    return s;
 }
 
 static PyObject *
@@ -110,11 +113,16 @@ py_grid_cov(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "KlKlKlKldddKi", &X, &N, &ax, &mx, &ay, &my, &az, &mz, &a,
                           &inv_ls, &s2, &out, &threads))
         return NULL;
+    threads = threads > 0 ? threads : 1;
+    double *scratch = scratch_for(threads, my * mz);
+    if (scratch == NULL)
+        return NULL;
     Py_BEGIN_ALLOW_THREADS
     grid_cov((const double *)(uintptr_t)X, N, (const double *)(uintptr_t)ax, mx,
              (const double *)(uintptr_t)ay, my, (const double *)(uintptr_t)az, mz, a, inv_ls,
-             s2, (double *)(uintptr_t)out, threads);
+             s2, (double *)(uintptr_t)out, scratch, threads);
     Py_END_ALLOW_THREADS
+    free(scratch);
     Py_RETURN_NONE;
 }
 
@@ -128,10 +136,15 @@ py_pair_cov(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "KllKldddKi", &A, &nb, &Na, &Bt, &Nb, &a, &inv_ls, &s2, &out,
                           &threads))
         return NULL;
+    threads = threads > 0 ? threads : 1;
+    double *scratch = scratch_for(threads, Nb);
+    if (scratch == NULL)
+        return NULL;
     Py_BEGIN_ALLOW_THREADS
     pair_cov((const double *)(uintptr_t)A, nb, Na, (const double *)(uintptr_t)Bt, Nb, a,
-             inv_ls, s2, (double *)(uintptr_t)out, threads);
+             inv_ls, s2, (double *)(uintptr_t)out, scratch, threads);
     Py_END_ALLOW_THREADS
+    free(scratch);
     Py_RETURN_NONE;
 }
 
@@ -147,7 +160,7 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_ckernel",
                                     "Fused Matérn-3/2 × sparse covariance (float64, CPU).",
-                                    -1, methods};
+                                    -1, methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC
 PyInit__ckernel(void)

@@ -24,7 +24,7 @@ import torch
 
 from .localgp import cholesky_jitter
 
-__all__ = ["BlockState", "CellState", "PagedRows"]
+__all__ = ["BlockState", "CellState", "LowerTiles", "PagedRows"]
 
 
 class PagedRows:
@@ -47,9 +47,8 @@ class PagedRows:
         """Memory held by the pages, bytes (whole pages, used or not)."""
         return sum(p.element_size() * p.nelement() for p in self.pages)
 
-    def extend(self, n: int, diagonal: float | None = None) -> None:
-        """Append ``n`` rows filled with ``fill``, and ``diagonal`` on the diagonal of
-        square matrix rows if given (``fill=0, diagonal=1``: identity matrices)."""
+    def extend(self, n: int) -> None:
+        """Append ``n`` rows filled with ``fill``."""
         self.n_rows += n
         while len(self.pages) * self.page < self.n_rows:
             shape = (self.page, *self.row_shape)
@@ -62,8 +61,6 @@ class PagedRows:
                 p = torch.zeros(shape, dtype=self.dtype, device=self.device)
             else:
                 p = torch.full(shape, self.fill, dtype=self.dtype, device=self.device)
-            if diagonal is not None:
-                torch.diagonal(p, dim1=-2, dim2=-1).fill_(diagonal)
             self.pages.append(p)
 
     def row(self, r: int) -> torch.Tensor:
@@ -105,27 +102,95 @@ class PagedRows:
             self.pages[p][slots] = values[sel]
 
 
-def add_gram_lower_(C: torch.Tensor, W: torch.Tensor, pieces: int = 4) -> None:
-    """``C += Wᵀ W`` on the lower block triangle of ``C`` only, in place.
+class LowerTiles:
+    """A growable table of symmetric (Q, Q) matrices, of which only the lower block
+    triangle is stored.
+
+    Each matrix is cut into ``pieces × pieces`` tiles of ``t = ceil(Q / pieces)`` rows
+    (the last ones zero-padded), and the ``pieces (pieces + 1) / 2`` tiles on or below the
+    diagonal are kept, in pages (:class:`PagedRows`): (pieces + 1) / (2 pieces) of the
+    memory of full matrices (5/8 for 4 pieces: 5.1 GB → 3.2 GB on the bunny's block
+    map), and of the flops of their rank-k updates (torch has no ``syrk``).
 
     Parameters
     ----------
-    C : (Q, Q) tensor
-    W : (k, Q) tensor
+    n : int
+        Matrix size Q.
     pieces : int
-        ``C`` is cut into ``pieces × pieces`` tiles and only the tiles on or below the
-        diagonal are updated: (pieces + 1) / (2 pieces) of the flops of one GEMM (torch
-        has no ``syrk``). The strict upper triangle is then stale: every reader of the
-        block information uses the lower one.
+        Tiles per side.
+    page : int
+        Matrices per page.
     """
-    Q = C.shape[0]
-    edges = [round(i * Q / pieces) for i in range(pieces + 1)]
-    for i in range(pieces):
-        a, b = edges[i], edges[i + 1]
-        Wi = W[:, a:b]
-        for j in range(i + 1):
-            c, d = edges[j], edges[j + 1]
-            C[a:b, c:d].addmm_(Wi.T, W[:, c:d])
+
+    def __init__(self, n: int, pieces: int = 4, page: int = 8, *, dtype, device):
+        self.n = int(n)
+        self.pieces = max(1, min(int(pieces), self.n)) if self.n else 1
+        t = -(-self.n // self.pieces) if self.n else 0
+        self.edges = [min(i * t, self.n) for i in range(self.pieces + 1)]
+        self.tiles = [(i, j) for i in range(self.pieces) for j in range(i + 1)]
+        self.store = PagedRows((len(self.tiles), t, t), page, 0.0, dtype=dtype, device=device)
+
+    def __len__(self) -> int:
+        return len(self.store)
+
+    @property
+    def page(self) -> int:
+        return self.store.page
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the pages, bytes."""
+        return self.store.nbytes
+
+    def _spans(self):
+        e = self.edges
+        for k, (i, j) in enumerate(self.tiles):
+            yield k, slice(e[i], e[i + 1]), slice(e[j], e[j + 1])
+
+    def extend(self, n: int, diagonal: float = 0.0) -> None:
+        """Append ``n`` matrices equal to ``diagonal`` times the identity."""
+        first = len(self.store)
+        self.store.extend(n)
+        if diagonal:
+            for r in range(first, first + n):
+                tiles = self.store.row(r)
+                for k, rs, cs in self._spans():
+                    if rs == cs:
+                        size = rs.stop - rs.start
+                        torch.diagonal(tiles[k, :size, :size]).fill_(diagonal)
+
+    def add_gram_(self, r: int, W: torch.Tensor) -> None:
+        """``M_r += Wᵀ W`` (lower block triangle), in place; ``W`` is (k, Q)."""
+        tiles = self.store.row(r)
+        for k, rs, cs in self._spans():
+            tiles[k, : rs.stop - rs.start, : cs.stop - cs.start].addmm_(W[:, rs].T, W[:, cs])
+
+    def full(self, r: int, out: torch.Tensor) -> torch.Tensor:
+        """Matrix ``r`` into ``out (Q, Q)``: its lower block triangle (the strict upper
+        blocks of ``out`` are left as they are)."""
+        tiles = self.store.row(r)
+        for k, rs, cs in self._spans():
+            out[rs, cs] = tiles[k, : rs.stop - rs.start, : cs.stop - cs.start]
+        return out
+
+    def gather(self, rows: np.ndarray) -> torch.Tensor:
+        """Matrices ``(R, Q, Q)`` at the given rows; their strict upper blocks are 0."""
+        s = self.store
+        out = torch.zeros((len(rows), self.n, self.n), dtype=s.dtype, device=s.device)
+        for i, r in enumerate(np.asarray(rows, dtype=np.int64)):
+            self.full(int(r), out[i])
+        return out
+
+    def set(self, rows: np.ndarray, values: torch.Tensor) -> None:
+        """Overwrite distinct rows with the lower block triangles of ``values (R, Q, Q)``."""
+        for i, r in enumerate(np.asarray(rows, dtype=np.int64)):
+            tiles = self.store.row(int(r))
+            for k, rs, cs in self._spans():
+                tiles[k, : rs.stop - rs.start, : cs.stop - cs.start] = values[i, rs, cs]
+
+    def copy_row(self, dst: int, src: LowerTiles, r: int) -> None:
+        """Row ``dst`` of this table := row ``r`` of ``src`` (same layout)."""
+        self.store.row(dst).copy_(src.store.row(r))
 
 
 class CellState:
@@ -200,7 +265,7 @@ class BlockState:
 
     Notes
     -----
-    Only the lower triangle of each Λ̃ is kept up to date (:func:`add_gram_lower_`);
+    Only the lower block triangle of each Λ̃ is stored (:class:`LowerTiles`);
     factorisations read the lower triangle only.
     The posterior of a block (``mean = L0 Λ̃⁻¹ ξ̃``, ``var = diag(L0 Λ̃⁻¹ L0ᵀ)``, O(m⁹)) is
     computed when it is first asked for after an update, not at every update: a block
@@ -217,7 +282,7 @@ class BlockState:
         self.prior_var = float(prior_var)
         self.L0 = L0
         self.xi_w = PagedRows((n,), 256, 0.0, dtype=dtype, device=device)
-        self.lam_w = PagedRows((n, n), page, 0.0, dtype=dtype, device=device)
+        self.lam_w = LowerTiles(n, 4, page, dtype=dtype, device=device)
         # Mean and variance of the blocks whose posterior is up to date.
         self.mean = PagedRows((n,), 256, 0.0, dtype=dtype, device=device)
         self.var = PagedRows((n,), 256, self.prior_var, dtype=dtype, device=device)
@@ -237,7 +302,7 @@ class BlockState:
 
     @property
     def nbytes(self) -> int:
-        """Memory of the state, bytes: Λ̃ (m³ × m³ per block), ξ̃, mean and variance."""
+        """Memory of the state, bytes: Λ̃ (its lower block triangle), ξ̃, mean and variance."""
         return sum(t.nbytes for t in (self.lam_w, self.xi_w, self.mean, self.var))
 
     @property
@@ -267,7 +332,7 @@ class BlockState:
             sel = torch.as_tensor(order[a:b], device=W.device)
             Wr = W[sel].reshape(-1, self.n_cells)  # (k·n, m³); padding rows are 0
             # Λ̃ += Σ_k Ut Utᵀ as one rank-(k·n) update, in place in the page.
-            add_gram_lower_(self.lam_w.row(r), Wr)
+            self.lam_w.add_gram_(r, Wr)
             self.xi_w.row(r).add_(xi_w[sel].sum(0))
         self._stale[uniq] = True
 
@@ -277,7 +342,7 @@ class BlockState:
         t = BlockState(self.L0, self.prior_var, page=self.lam_w.page)
         t.extend(len(rows))
         for i, r in enumerate(rows):  # one m³×m³ matrix at a time: bounded memory
-            t.lam_w.row(i).copy_(self.lam_w.row(r))
+            t.lam_w.copy_row(i, self.lam_w, int(r))
         new = np.arange(len(rows))
         t.xi_w.set(new, self.xi_w.gather(rows))
         t.mean.set(new, self.mean.gather(rows))
@@ -297,8 +362,12 @@ class BlockState:
         """
         stale = np.flatnonzero(self._stale) if rows is None else np.unique(rows)
         stale = stale[self._stale[stale]]
+        # One buffer for every Λ̃: its strict upper blocks stay 0, the factorisation reads
+        # only the lower triangle.
+        buf = torch.zeros((self.n_cells,) * 2, dtype=self.L0.dtype, device=self.L0.device)
         for r in stale:
-            mean, var, jitter = self._posterior(self.lam_w.row(r), self.xi_w.row(r))
+            lam_w = self.lam_w.full(int(r), out=buf)
+            mean, var, jitter = self._posterior(lam_w, self.xi_w.row(r))
             self.mean.row(r).copy_(mean)
             self.var.row(r).copy_(var)
             self.jitter = max(self.jitter, float(jitter))

@@ -3,8 +3,9 @@
  * Why this exists: torch evaluates k(r) = σ² (1 + a r) e^{-a r} · sparse(r) as about
  * eighteen element-wise passes over a (B, n, Q) tensor, with MKL's high-accuracy
  * transcendental functions; on the bunny that was half of the cell-update time. Here
- * each value is computed once, in registers, with glibc's vectorised exp and sin
- * (libmvec, at most 4 ulp), so the covariance costs about a fifth of the torch pass.
+ * each value is computed once, in registers, with glibc's vectorised exp (libmvec, at
+ * most 4 ulp) and a polynomial for the sparse factor, so the covariance costs about a
+ * fifth of the torch pass.
  * gpmap3d.ckernel checks it against the torch formula; torch remains the path for
  * gradients, GPUs, float32 and every other kernel.
  *
@@ -18,6 +19,35 @@
 #include <stdint.h>
 #include <stdlib.h>
 
+/* The sparse factor in w = 1 - r/ℓ_s (Kernel Sparse.correlation_),
+ *     c(w) = ((2 + cos 2πw) w - 3 sin(2πw) / 2π) / 3,
+ * is an odd entire function whose series starts at w⁵: c(w) = w⁵ g(w²) with
+ *     g(u) = Σ_{j≥2} (-1)^j (2π)^{2j} (2j - 2) / (3 (2j + 1)!) u^{j-2}.
+ * G holds the Taylor coefficients of g about u = 1/2, G[m] = g⁽ᵐ⁾(1/2) / m!, computed
+ * with mpmath at 60 digits from that series; on u ∈ [0, 1] the terms left out are below
+ * 1e-18. A Horner pass over them is 30% faster than two vectorised sines and as exact
+ * (≤ 6.3e-16 absolute against a 40-digit reference, the sines 3.8e-16). */
+static const double G[18] = {
+    3.1794767214546848259,
+    -6.8106945388345106498,
+    6.3128285317127333462,
+    -3.3232305460437396951,
+    1.1336175909237920063,
+    -0.27167456867927746415,
+    0.04832874579542619385,
+    -0.006641920182405199739,
+    0.00072695484288539036817,
+    -0.000064896796312869863065,
+    4.8174857280512836877e-6,
+    -3.0214158902288118864e-7,
+    1.6225352654440605325e-8,
+    -7.5458932869709037357e-10,
+    3.0691475000755418022e-11,
+    -1.1010939351198380914e-12,
+    3.5106773388529386607e-14,
+    -1.0013974964669030191e-15
+};
+
 /* One row of covariances from squared distances `dx2 + d[k]`, k < n. */
 __attribute__((noinline)) static void
 row(double dx2, const double *restrict d, long n, double a, double inv_ls, double s2,
@@ -27,16 +57,13 @@ row(double dx2, const double *restrict d, long n, double a, double inv_ls, doubl
         const double r = sqrt(dx2 + d[k]);
         const double ar = a * r;
         const double matern = (1.0 + ar) * exp(-ar);
-        /* sparse kernel in w = 1 - r/ℓ_s, clamped at 0 (Kernel Sparse.correlation_):
-         * c = ((2 + cos 2πw) w - 3 sin(2πw) / 2π) / 3, exactly 0 outside the support.
-         * cos t = 1 - 2 sin²(t/2): GCC would merge sin t and cos t into one sincos call,
-         * which has no vector version, so the cosine comes from a second sine. */
+        /* clamped at 0: exactly 0 outside the support */
         const double w = fmax(1.0 - r * inv_ls, 0.0);
-        const double t = 6.283185307179586 * w;
-        const double h = sin(0.5 * t);
-        const double sparse =
-            ((3.0 - 2.0 * h * h) * w - 0.4774648292756860 * sin(t)) * (1.0 / 3.0);
-        out[k] = s2 * matern * sparse;
+        const double u = w * w, t = u - 0.5;
+        double g = G[17];
+        for (int m = 16; m >= 0; --m)
+            g = g * t + G[m];
+        out[k] = s2 * matern * (w * u * u * g);
     }
 }
 

@@ -103,3 +103,10 @@ def test_gradients_still_flow_through_torch():
     X = torch.rand(5, 3, dtype=torch.float64)
     make_kernel("matern32*sparse")(X, X, th).sum().backward()
     assert th["ell_m"].grad is not None and th["ell_s"].grad is not None
+
+
+def test_fits_exactly_one_of_each_factor():
+    th = theta(dict(sigma_f=1.0, ell_m=1.0, ell_s=1.0, noise_std=0.1))
+    X = torch.zeros(2, 3, 3, dtype=torch.float64)
+    assert not ckernel.fits(Product(Matern32(), Sparse(), Sparse()), X, X, th)
+    assert not ckernel.fits(Product(Matern32(), Matern32()), X, X, th)

@@ -42,10 +42,9 @@ def fits(kernel, xa: torch.Tensor, xb, theta: Mapping[str, torch.Tensor]) -> boo
 
     if not (isinstance(kernel, Product) and available()):
         return False
-    # Exact types: a subclass may change the formula.
-    if sorted(type(f).__name__ for f in kernel.factors) != ["Matern32", "Sparse"]:
-        return False
-    if {type(f) for f in kernel.factors} != {Matern32, Sparse}:
+    # One of each, by exact type: a subclass may change the formula.
+    types = [type(f) for f in kernel.factors]
+    if len(types) != 2 or set(types) != {Matern32, Sparse}:
         return False
     tensors = [xa, *(xb.axes if hasattr(xb, "axes") else (xb,))]
     tensors += [theta[k] for k in ("sigma_f", "ell_m", "ell_s")]

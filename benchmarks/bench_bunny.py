@@ -23,7 +23,7 @@ from pathlib import Path
 
 from gpmap3d.datasets.stanford import load_bunny
 from gpmap3d.experiments import BunnyConfig, run_bunny
-from gpmap3d.experiments.timing import time_gpmap, time_octomap
+from gpmap3d.experiments.timing import map_kwargs, time_gpmap, time_octomap
 
 
 def main(argv=None) -> int:
@@ -41,13 +41,7 @@ def main(argv=None) -> int:
     cfg = r["config"]
     scans = load_bunny(args.data, tuple(cfg["scans"]), frac=cfg["frac"], seed=cfg["seed"])
     octo, cell = [r["totals"]["octomap_seconds"]], [r["totals"]["gp_cell_seconds"]]
-    kw = dict(
-        resolution=cfg["resolution"],
-        block_size=cfg["block_size"],
-        hyperparameters=r["hyperparameters"],
-        max_points_per_gp=cfg["max_points_per_gp"],
-        seed=cfg["seed"],
-    )
+    kw = map_kwargs(cfg, r["hyperparameters"])
     for _ in range(args.repeats):
         octo.append(time_octomap(scans, cfg["resolution"])["seconds"])
         cell.append(time_gpmap(scans, **kw)["seconds"])

@@ -124,8 +124,8 @@ class LowerTiles:
 
     def __init__(self, n: int, pieces: int = 4, page: int = 8, *, dtype, device):
         self.n = int(n)
-        self.pieces = max(1, min(int(pieces), self.n)) if self.n else 1
-        t = -(-self.n // self.pieces) if self.n else 0
+        self.pieces = max(1, min(int(pieces), self.n))
+        t = -(-self.n // self.pieces)  # ceil
         self.edges = [min(i * t, self.n) for i in range(self.pieces + 1)]
         self.tiles = [(i, j) for i in range(self.pieces) for j in range(i + 1)]
         self.store = PagedRows((len(self.tiles), t, t), page, 0.0, dtype=dtype, device=device)
@@ -142,10 +142,13 @@ class LowerTiles:
         """Memory held by the pages, bytes."""
         return self.store.nbytes
 
-    def _spans(self):
-        e = self.edges
+    def _spans(self, r: int):
+        """For matrix ``r``: each stored tile (a view, padding cut off) with its rows and
+        columns in the full matrix."""
+        tiles, e = self.store.row(r), self.edges
         for k, (i, j) in enumerate(self.tiles):
-            yield k, slice(e[i], e[i + 1]), slice(e[j], e[j + 1])
+            rs, cs = slice(e[i], e[i + 1]), slice(e[j], e[j + 1])
+            yield tiles[k, : e[i + 1] - e[i], : e[j + 1] - e[j]], rs, cs
 
     def extend(self, n: int, diagonal: float = 0.0) -> None:
         """Append ``n`` matrices equal to ``diagonal`` times the identity."""
@@ -153,24 +156,20 @@ class LowerTiles:
         self.store.extend(n)
         if diagonal:
             for r in range(first, first + n):
-                tiles = self.store.row(r)
-                for k, rs, cs in self._spans():
+                for tile, rs, cs in self._spans(r):
                     if rs == cs:
-                        size = rs.stop - rs.start
-                        torch.diagonal(tiles[k, :size, :size]).fill_(diagonal)
+                        torch.diagonal(tile).fill_(diagonal)
 
     def add_gram_(self, r: int, W: torch.Tensor) -> None:
         """``M_r += Wᵀ W`` (lower block triangle), in place; ``W`` is (k, Q)."""
-        tiles = self.store.row(r)
-        for k, rs, cs in self._spans():
-            tiles[k, : rs.stop - rs.start, : cs.stop - cs.start].addmm_(W[:, rs].T, W[:, cs])
+        for tile, rs, cs in self._spans(r):
+            tile.addmm_(W[:, rs].T, W[:, cs])
 
     def full(self, r: int, out: torch.Tensor) -> torch.Tensor:
         """Matrix ``r`` into ``out (Q, Q)``: its lower block triangle (the strict upper
         blocks of ``out`` are left as they are)."""
-        tiles = self.store.row(r)
-        for k, rs, cs in self._spans():
-            out[rs, cs] = tiles[k, : rs.stop - rs.start, : cs.stop - cs.start]
+        for tile, rs, cs in self._spans(r):
+            out[rs, cs] = tile
         return out
 
     def gather(self, rows: np.ndarray) -> torch.Tensor:
@@ -184,9 +183,8 @@ class LowerTiles:
     def set(self, rows: np.ndarray, values: torch.Tensor) -> None:
         """Overwrite distinct rows with the lower block triangles of ``values (R, Q, Q)``."""
         for i, r in enumerate(np.asarray(rows, dtype=np.int64)):
-            tiles = self.store.row(int(r))
-            for k, rs, cs in self._spans():
-                tiles[k, : rs.stop - rs.start, : cs.stop - cs.start] = values[i, rs, cs]
+            for tile, rs, cs in self._spans(int(r)):
+                tile.copy_(values[i, rs, cs])
 
     def copy_row(self, dst: int, src: LowerTiles, r: int) -> None:
         """Row ``dst`` of this table := row ``r`` of ``src`` (same layout)."""
@@ -362,6 +360,8 @@ class BlockState:
         """
         stale = np.flatnonzero(self._stale) if rows is None else np.unique(rows)
         stale = stale[self._stale[stale]]
+        if len(stale) == 0:  # the common case of a query: nothing to factorise
+            return 0
         # One buffer for every Λ̃: its strict upper blocks stay 0, the factorisation reads
         # only the lower triangle.
         buf = torch.zeros((self.n_cells,) * 2, dtype=self.L0.dtype, device=self.L0.device)

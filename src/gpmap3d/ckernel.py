@@ -38,7 +38,7 @@ def available() -> bool:
 
 def fits(kernel, xa: torch.Tensor, xb, theta: Mapping[str, torch.Tensor]) -> bool:
     """Whether :func:`covariance` can evaluate ``kernel(xa, xb, theta)``."""
-    from .kernels import Matern32, Product, Sparse
+    from .kernels import Grid, Matern32, Product, Sparse
 
     if not (isinstance(kernel, Product) and available()):
         return False
@@ -46,7 +46,7 @@ def fits(kernel, xa: torch.Tensor, xb, theta: Mapping[str, torch.Tensor]) -> boo
     types = [type(f) for f in kernel.factors]
     if len(types) != 2 or set(types) != {Matern32, Sparse}:
         return False
-    tensors = [xa, *(xb.axes if hasattr(xb, "axes") else (xb,))]
+    tensors = [xa, *(xb.axes if isinstance(xb, Grid) else (xb,))]
     tensors += [theta[k] for k in ("sigma_f", "ell_m", "ell_s")]
     return all(
         isinstance(t, torch.Tensor)
@@ -77,9 +77,11 @@ def covariance(xa: torch.Tensor, xb, theta: Mapping[str, torch.Tensor]) -> torch
     -------
     (..., Na, Nb) tensor
     """
+    from .kernels import Grid
+
     a, inv_ls, s2 = _params(theta)
     threads = torch.get_num_threads()
-    if hasattr(xb, "axes"):  # a Grid
+    if isinstance(xb, Grid):
         axes = [ax.contiguous() for ax in xb.axes]
         X = xa.contiguous()
         out = torch.empty((*xa.shape[:-1], xb.n_points), dtype=torch.float64)

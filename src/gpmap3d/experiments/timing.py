@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import resource
 import statistics
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -21,6 +21,7 @@ __all__ = [
     "guard_check",
     "guard_measure",
     "interleaved",
+    "map_kwargs",
     "median_ratio",
     "peak_rss_bytes",
     "time_gpmap",
@@ -64,6 +65,18 @@ def time_octomap(scans: Sequence, resolution: float) -> dict:
     om = OctoMapBaseline(resolution)
     per = [om.update(s.points, s.origins) for s in scans]
     return {"seconds": float(sum(per)), "per_scan": per}
+
+
+def map_kwargs(case: Mapping, hyperparameters: Mapping | None = None) -> dict:
+    """The :class:`~gpmap3d.GPMap` arguments of a protocol dict (resolution, block size,
+    chunk cap, seed) with its ``hyperparameters``, or the ones given."""
+    return dict(
+        resolution=case["resolution"],
+        block_size=case["block_size"],
+        hyperparameters=case["hyperparameters"] if hyperparameters is None else hyperparameters,
+        max_points_per_gp=case["max_points_per_gp"],
+        seed=case["seed"],
+    )
 
 
 def time_gpmap(scans: Sequence, **gpmap_kwargs) -> dict:
@@ -130,13 +143,7 @@ def guard_measure(data: str, repeats: int = 3) -> dict:
 
     c = GUARD_CASE
     scans = load_bunny(data, c["scans"], frac=c["frac"], seed=c["seed"])
-    kw = dict(
-        resolution=c["resolution"],
-        block_size=c["block_size"],
-        hyperparameters=c["hyperparameters"],
-        max_points_per_gp=c["max_points_per_gp"],
-        seed=c["seed"],
-    )
+    kw = map_kwargs(c)
     time_gpmap(scans[:1], **kw)  # warm-up: first-call costs of torch and the loaders
     res = interleaved(
         {

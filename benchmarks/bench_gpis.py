@@ -22,9 +22,9 @@ import trimesh
 
 from gpmap3d import evaluation as ev
 from gpmap3d._machine import describe
+from gpmap3d.experiments.gpis_study import StudyConfig, run_study
 from gpmap3d.gpis import GPIS
 from gpmap3d.gpis.objects import load_object
-from gpmap3d.gpis.study import StudyConfig, run_study
 
 
 def sphere(seed: int = 0) -> dict:

@@ -14,7 +14,7 @@ from gpmap3d.io import (
     write_mesh_ply,
     write_occupancy,
 )
-from gpmap3d.surface import Mesh
+from gpmap3d.types import Mesh
 
 PTS = np.array([[0.0, 0.1, 0.2], [1.0, 1.1, 1.2], [-2.0, 3.5, 0.25]])
 

@@ -6,6 +6,7 @@ import trimesh
 
 from gpmap3d import InputError
 from gpmap3d.cli import main
+from gpmap3d.experiments.clustering import ClusterConfig, cluster_meshes, read_labels
 from gpmap3d.shape import (
     cluster_scores,
     mmd,
@@ -14,7 +15,6 @@ from gpmap3d.shape import (
     purity,
     spectral_clustering,
 )
-from gpmap3d.shape.pipeline import ClusterConfig, cluster_meshes, read_labels
 
 pytest.importorskip("igl", reason="curvatures need the 'eval' extra (libigl)")
 pytest.importorskip("sklearn", reason="clustering needs scikit-learn")

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from gpmap3d.surface import Mesh
+from gpmap3d.types import Mesh
 from gpmap3d.viz import Layer, plot_cells, plot_curves, plot_mesh, plot_panels
 
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -9,9 +9,9 @@ Kim & Kim 2014).
 from . import config, kernels
 from ._version import __version__
 from .exceptions import FileFormatError, InputError, NotFittedError, NumericalError
-from .gpmap import CellTable, GPMap, Prediction, UpdateStats
+from .gpmap import GPMap
 from .kernels import Hyperparameters, make_kernel
-from .surface import Mesh
+from .types import CellTable, Mesh, Prediction, UpdateStats
 
 __all__ = [
     "CellTable",

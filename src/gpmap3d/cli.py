@@ -398,8 +398,8 @@ def _demo(args) -> int:
     import numpy as np
 
     from .datasets import synthetic
+    from .io import write_json
     from .io.points import read_points
-    from .outputs import write_json
 
     scene = synthetic.demo_scene()
     scans = synthetic.demo_scans(
@@ -521,9 +521,9 @@ def _load_object(args):
 
 
 def _reconstruct(args) -> int:
+    from .experiments.gpis_study import write_reconstruction
     from .gpis import GPIS
     from .gpis.objects import add_noise
-    from .gpis.study import write_reconstruction
 
     obj = _load_object(args)
     if args.noise:
@@ -568,7 +568,7 @@ def _study(args) -> int:
     from tqdm import tqdm
 
     from .exceptions import InputError
-    from .gpis.study import StudyConfig, run_study
+    from .experiments.gpis_study import StudyConfig, run_study
 
     obj = _load_object(args)
     if obj.reference is None:
@@ -609,7 +609,13 @@ def _cluster(args) -> int:
     from tqdm import tqdm
 
     from .exceptions import InputError
-    from .shape.pipeline import ClusterConfig, cluster_meshes, labels_for, object_mesh, read_labels
+    from .experiments.clustering import (
+        ClusterConfig,
+        cluster_meshes,
+        labels_for,
+        object_mesh,
+        read_labels,
+    )
 
     cfg = ClusterConfig(
         n_clusters=args.clusters,
@@ -631,9 +637,9 @@ def _cluster(args) -> int:
     if args.benchmark is not None:
         import numpy as np
 
+        from .datasets.shapes import benchmark_objects
         from .gpis import GPIS
         from .gpis.objects import add_noise
-        from .shape.benchmark import benchmark_objects
 
         names, labels, meshes = [], [], []
         for name, cls, mesh in benchmark_objects(args.benchmark, seed=args.seed):

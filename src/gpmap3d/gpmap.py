@@ -8,12 +8,10 @@ PLSC and the surface from marching cubes on the fused mean.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -29,85 +27,12 @@ from .kernels import Hyperparameters, Kernel, make_kernel, thin_plate_radius
 from .localgp import prior_factor
 from .occupancy import default_plsc, fit_plsc, plsc
 from .scans import Scan, training_data
-from .surface import Mesh, marching_cubes_blocks
+from .surface import marching_cubes_blocks
+from .types import CellTable, Mesh, Prediction, UpdateStats
 
-__all__ = ["CellTable", "GPMap", "Prediction", "UpdateStats"]
+__all__ = ["GPMap"]
 
 logger = logging.getLogger(__name__)
-
-
-class Prediction(NamedTuple):
-    """Posterior of the signed distance at query points.
-
-    Attributes
-    ----------
-    mean : (M,) float64 ndarray
-        Metres; positive inside / occupied.
-    var : (M,) float64 ndarray
-        m²; the prior variance ``sigma_f**2`` where nothing was predicted.
-    """
-
-    mean: np.ndarray
-    var: np.ndarray
-
-
-class CellTable(NamedTuple):
-    """Every predicted cell of the map.
-
-    Attributes
-    ----------
-    xyz : (C, 3) float64 ndarray
-        Cell centres, metres.
-    mean, var : (C,) float64 ndarray
-        Fused posterior of each cell.
-    """
-
-    xyz: np.ndarray
-    mean: np.ndarray
-    var: np.ndarray
-
-
-@dataclasses.dataclass(frozen=True)
-class UpdateStats:
-    """What one :meth:`GPMap.update` did.
-
-    Attributes
-    ----------
-    scan : int
-        0-based number of the update.
-    n_points : int
-        Hits in the scan.
-    n_train : int
-        Training points (hits and virtual empty points).
-    n_blocks : int
-        Blocks predicted by this scan.
-    n_new_blocks : int
-        Of those, blocks the map did not hold yet.
-    n_chunks : int
-        Local GPs (chunks) solved.
-    max_chunk : int
-        Largest chunk, in points.
-    jitter : float
-        Largest absolute jitter added to any factorised matrix (0 if none).
-    predict_seconds, update_seconds, seconds : float
-        Wall time of the local GP predictions, of the BCM fusion, and in total. Block
-        updates defer each block's posterior to its next query (see :meth:`GPMap.refresh`).
-    """
-
-    scan: int
-    n_points: int
-    n_train: int
-    n_blocks: int
-    n_new_blocks: int
-    n_chunks: int
-    max_chunk: int
-    jitter: float
-    predict_seconds: float
-    update_seconds: float
-    seconds: float
-
-    def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}

@@ -2,32 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
-import numpy as np
-
-from .gpmap import GPMap, UpdateStats
-from .io import write_mesh_ply, write_occupancy
-from .io._atomic import atomic_write
+from .gpmap import GPMap
+from .io import write_json, write_mesh_ply, write_occupancy
+from .types import UpdateStats
 from .viz import plot_cells, plot_mesh
 
-__all__ = ["write_json", "write_map_outputs"]
-
-
-def write_json(path: str | os.PathLike, obj) -> None:
-    """Write ``obj`` as indented JSON, atomically."""
-    with atomic_write(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=2, default=_jsonable) + "\n", encoding="utf-8")
-
-
-def _jsonable(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"cannot serialise {type(o).__name__}")
+__all__ = ["write_map_outputs"]
 
 
 def write_map_outputs(

@@ -10,34 +10,14 @@ the border of the known region instead of inventing a surface there.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 import scipy.ndimage
 from skimage.measure import marching_cubes
 
 from .blocks import BlockGrid
+from .types import Mesh
 
-__all__ = ["Mesh", "marching_cubes_blocks", "marching_cubes_cells"]
-
-
-class Mesh(NamedTuple):
-    """A triangle mesh with a variance per vertex.
-
-    Attributes
-    ----------
-    vertices : (V, 3) float64 ndarray
-        World coordinates, metres.
-    faces : (F, 3) int64 ndarray
-        Vertex indices, counter-clockwise seen from outside (normals point outwards,
-        towards free space).
-    vertex_variance : (V,) float64 ndarray
-        Posterior variance of the signed distance at each vertex, m².
-    """
-
-    vertices: np.ndarray
-    faces: np.ndarray
-    vertex_variance: np.ndarray
+__all__ = ["marching_cubes_blocks", "marching_cubes_cells"]
 
 
 def _empty_mesh() -> Mesh:

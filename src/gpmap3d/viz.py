@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .io._atomic import atomic_write
-from .surface import Mesh
+from .types import Mesh
 
 __all__ = ["Layer", "plot_cells", "plot_curves", "plot_mesh", "plot_panels"]
 

@@ -23,9 +23,10 @@ from .._machine import describe
 from ..baselines import OctoMapBaseline
 from ..datasets.stanford import PAPER_SCANS, load_bunny, load_bunny_mesh
 from ..gpmap import GPMap
+from ..io import write_json
 from ..occupancy import fit_plsc, plsc
-from ..outputs import write_json
-from ..surface import Mesh, marching_cubes_cells
+from ..surface import marching_cubes_cells
+from ..types import Mesh
 
 __all__ = ["PAPER", "BunnyConfig", "run_bunny"]
 

@@ -30,7 +30,7 @@ from .._machine import describe
 from ..baselines import OctoMapBaseline
 from ..datasets.la3dm import heldout_labels, load_la3dm, within_range
 from ..gpmap import GPMap
-from ..outputs import write_json
+from ..io import write_json
 
 __all__ = ["LA3DMConfig", "run_la3dm"]
 

@@ -27,10 +27,10 @@ from .. import localgp
 from .._validation import as_points, check_choice, check_int, check_positive
 from ..config import settings
 from ..exceptions import InputError, NotFittedError
-from ..gpmap import Prediction
 from ..kernels import Kernel, ThinPlate, make_kernel
-from ..surface import Mesh, marching_cubes_cells
-from ..training import minimise
+from ..optim import minimise
+from ..surface import marching_cubes_cells
+from ..types import Mesh, Prediction
 from .inducing import initial_inducing
 from .preprocess import (
     Normalisation,

@@ -7,6 +7,7 @@ that is renamed over the target only once complete.
 
 from ._atomic import atomic_write
 from .grid import read_occupancy, write_occupancy
+from .jsonfile import write_json
 from .mesh import write_mesh_ply
 from .points import PointCloud, read_points
 from .sequence import read_sequence
@@ -17,6 +18,7 @@ __all__ = [
     "read_occupancy",
     "read_points",
     "read_sequence",
+    "write_json",
     "write_mesh_ply",
     "write_occupancy",
 ]

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..exceptions import InputError, MissingDependencyError
-from ..surface import Mesh
+from ..types import Mesh
 from ._atomic import atomic_write
 from .mesh import variance_colours, write_mesh_ply
 

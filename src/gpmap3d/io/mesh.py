@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from ..surface import Mesh
+from ..types import Mesh
 from ._atomic import atomic_write
 
 __all__ = ["read_mesh", "variance_colours", "write_mesh_ply"]

@@ -22,12 +22,11 @@ import numpy as np
 
 from .. import evaluation as ev
 from .._machine import describe
-from ..io import write_mesh_ply
+from ..gpis import GPIS
+from ..gpis.objects import ObjectData, add_noise, remove_side
+from ..io import write_json, write_mesh_ply
 from ..io._atomic import atomic_write
-from ..outputs import write_json
-from ..surface import Mesh
-from .model import GPIS
-from .objects import ObjectData, add_noise, remove_side
+from ..types import Mesh
 
 __all__ = ["StudyConfig", "evaluate", "run_study", "write_reconstruction"]
 

@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from ..exceptions import FileFormatError, InputError
+from ..io import write_json
 from ..io._atomic import atomic_write
-from ..outputs import write_json
-from .clustering import cluster_scores, spectral_clustering
-from .curvature import principal_curvatures
-from .distance import pairwise_distances
+from ..shape.clustering import cluster_scores, spectral_clustering
+from ..shape.curvature import principal_curvatures
+from ..shape.distance import pairwise_distances
 
 __all__ = ["ClusterConfig", "cluster_meshes", "object_mesh", "read_labels"]
 

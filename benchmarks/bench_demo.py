@@ -30,7 +30,7 @@ from gpmap3d.datasets import synthetic
 def run_gp(scans, scene, **kw) -> dict:
     m = GPMap(**kw)
     t0 = time.perf_counter()
-    stats = [m.update(p, o) for p, o in scans]
+    stats = [m.update(p, o).last_update_ for p, o in scans]
     total = time.perf_counter() - t0
     v, _, _ = m.mesh()
     err = np.abs(scene.signed_distance(v))

@@ -207,7 +207,7 @@ def main(argv=None) -> int:
     say("training")
     # From the paper's values, as `gpmap3d bunny` trains (COMMON holds the result).
     probe = GPMap(**{**COMMON, "hyperparameters": PAPER["hyperparameters"]})
-    fit = probe.fit_hyperparameters([tuple(s) for s in scans], max_blocks=256)
+    fit = probe.fit_hyperparameters([tuple(s) for s in scans], max_blocks=256).hyperparameter_fit_
     res["training"] = {
         "seconds": fit.seconds,
         "blocks": fit.n_blocks,

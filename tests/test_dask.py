@@ -33,7 +33,7 @@ def test_dask_map_equals_local_map(client, small_scans, update):
     kw = dict(hyperparameters=HP, max_points_per_gp=60, update=update, seed=2)
     local, dist = GPMap(RES, BS, **kw), GPMap(RES, BS, **kw, executor=client)
     for p, o in small_scans:
-        a, b = local.update(p, o), dist.update(p, o)
+        a, b = local.update(p, o).last_update_, dist.update(p, o).last_update_
         assert (a.n_blocks, a.n_chunks) == (b.n_blocks, b.n_chunks)
     ca, cb = local.cells(), dist.cells()
     np.testing.assert_array_equal(ca.xyz, cb.xyz)
@@ -47,7 +47,7 @@ def test_dask_map_equals_local_map(client, small_scans, update):
 def test_scheduler_address(client, small_scans):
     m = GPMap(RES, BS, hyperparameters=HP, executor=client.scheduler.address)
     try:
-        assert m.update(*small_scans[0]).n_blocks > 0
+        assert m.update(*small_scans[0]).last_update_.n_blocks > 0
     finally:
         m.executor.close()
 

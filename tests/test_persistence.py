@@ -185,7 +185,7 @@ def test_crop_keeps_the_region_and_spills_the_rest(tmp_path, small_scans, update
     s = spilled.query(before.xyz[~inside])
     np.testing.assert_array_equal(s.mean, before.mean[~inside])
     # Mapping goes on after a crop.
-    assert m.update(*small_scans[2]).n_blocks > 0
+    assert m.update(*small_scans[2]).last_update_.n_blocks > 0
 
 
 def test_crop_rejects_bad_boxes():

@@ -65,15 +65,17 @@ def test_padding_does_not_change_the_objective():
 def test_gpmap_fit_hyperparameters(small_scans):
     start = {**HP, "noise_std": 5e-3, "ell_m": 0.1}
     m = GPMap(RES, BS, hyperparameters=start)
-    fit = m.fit_hyperparameters(small_scans, max_blocks=64, maxiter=60)
+    fit = m.fit_hyperparameters(small_scans, max_blocks=64, maxiter=60).hyperparameter_fit_
     assert fit.history[-1] > fit.history[0]
     assert m.hyperparameters == fit.hyperparameters
     assert set(fit.trained) == {"sigma_f", "ell_m", "ell_s", "noise_std"}
     assert fit.n_blocks <= 64 and fit.n_points > 0
     assert all(v > 0 for v in fit.hyperparameters.values())
     # Seeded: the same call gives the same answer.
-    again = GPMap(RES, BS, hyperparameters=start).fit_hyperparameters(
-        small_scans, max_blocks=64, maxiter=60
+    again = (
+        GPMap(RES, BS, hyperparameters=start)
+        .fit_hyperparameters(small_scans, max_blocks=64, maxiter=60)
+        .hyperparameter_fit_
     )
     assert again.hyperparameters == fit.hyperparameters
     # The fitted map still works.
@@ -89,7 +91,7 @@ def test_fit_respects_bounds_and_validates(small_scans):
         maxiter=20,
         train=["noise_std"],
         bounds={"noise_std": (1e-3, 2e-3)},
-    )
+    ).hyperparameter_fit_
     assert 1e-3 <= fit.hyperparameters["noise_std"] <= 2e-3
     assert fit.hyperparameters["sigma_f"] == HP["sigma_f"]
     with pytest.raises(InputError, match="train"):

@@ -367,7 +367,7 @@ def _run(args, scans, extra_config: dict) -> dict:
     config.update(extra_config)
     if args.fit:
         t0 = time.perf_counter()
-        fit = m.fit_hyperparameters(scans)
+        fit = m.fit_hyperparameters(scans).hyperparameter_fit_
         print(
             f"trained hyperparameters in {time.perf_counter() - t0:.1f} s: "
             + ", ".join(f"{k}={v:.4g}" for k, v in fit.hyperparameters.items())
@@ -375,7 +375,7 @@ def _run(args, scans, extra_config: dict) -> dict:
     stats = []
     bar = tqdm(scans, desc="mapping", unit="scan", disable=args.no_progress)
     for points, origin in bar:
-        s = m.update(points, origin)
+        s = m.update(points, origin).last_update_
         stats.append(s)
         bar.set_postfix(blocks=m.n_blocks, last=f"{s.seconds:.2f}s")
     bar.close()

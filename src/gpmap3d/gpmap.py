@@ -108,7 +108,7 @@ class GPMap:
     >>> scene = synthetic.demo_scene()
     >>> points, origin = synthetic.scan(scene, origin=[0.3, 0.2, 0.25], n_rays=(24, 24))
     >>> m = GPMap(resolution=0.004, block_size=0.02)
-    >>> stats = m.update(points, origin)
+    >>> m = m.update(points, origin)
     >>> mean, var = m.query(points)   # the cells holding the hits: near the zero level set
     >>> bool(np.abs(mean).max() < 2 * m.resolution)
     True
@@ -254,6 +254,7 @@ class GPMap:
             self.grid.cell_offsets(), dtype=self.dtype, device=self.device
         )
         self._state = None  # built on first use: the block state needs chol(K**)
+        self.last_update_: UpdateStats | None = None
         return self
 
     def _get_state(self) -> CellState | BlockState:
@@ -270,7 +271,7 @@ class GPMap:
                 self._state = BlockState(L0, var0)
         return self._state
 
-    def update(self, points, origin) -> UpdateStats:
+    def update(self, points, origin) -> GPMap:
         """Fuse one scan into the map.
 
         Parameters
@@ -282,7 +283,8 @@ class GPMap:
 
         Returns
         -------
-        UpdateStats
+        GPMap
+            ``self``; what the update did is in :attr:`last_update_` (:class:`UpdateStats`).
 
         Raises
         ------
@@ -347,11 +349,12 @@ class GPMap:
         )
         if stats.jitter > 0:
             logger.info("update %d needed jitter up to %.3g", stats.scan, stats.jitter)
-        return stats
+        self.last_update_ = stats
+        return self
 
     def update_many(self, scans: Iterable) -> list[UpdateStats]:
         """Fuse a sequence of ``(points, origin)`` scans; returns the stats of each."""
-        return [self.update(p, o) for p, o in scans]
+        return [self.update(p, o).last_update_ for p, o in scans]
 
     def refresh(self) -> float:
         """Compute now the posteriors that block updates defer; returns the seconds taken.
@@ -378,7 +381,7 @@ class GPMap:
         rows = self._index.lookup(codes)
         return rows, self.grid.local_index(cells)
 
-    def query(self, xyz) -> Prediction:
+    def predict(self, xyz) -> Prediction:
         """Fused posterior of the cell containing each point.
 
         Parameters
@@ -404,9 +407,13 @@ class GPMap:
             var[found] = s2.cpu().numpy()
         return Prediction(mean, var)
 
+    def query(self, xyz) -> Prediction:
+        """Alias of :meth:`predict`."""
+        return self.predict(xyz)
+
     def occupancy(self, xyz) -> np.ndarray:
         """Occupancy probability (M,) in [0, 1] of the cell containing each point (PLSC)."""
-        mean, var = self.query(xyz)
+        mean, var = self.predict(xyz)
         return plsc(mean, var, self.occupancy_alpha, self.occupancy_beta)
 
     def cells(self) -> CellTable:
@@ -465,7 +472,7 @@ class GPMap:
         return settings.unknown_variance_ratio * self.prior_variance
 
     # ------------------------------------------------------------------ training
-    def fit_hyperparameters(self, scans: Iterable, **options):
+    def fit_hyperparameters(self, scans: Iterable, **options) -> GPMap:
         """Train the hyperparameters on scans by the sum of block log marginal likelihoods.
 
         Must be called before any :meth:`update` (the map's state depends on them).
@@ -479,8 +486,10 @@ class GPMap:
 
         Returns
         -------
-        HyperparameterFit
-            The fitted values and the objective history; ``self.hyperparameters`` is updated.
+        GPMap
+            ``self``, with ``hyperparameters`` set to the fitted values; the fit itself
+            (values, objective history, timing) is in ``hyperparameter_fit_``
+            (:class:`~gpmap3d.training.HyperparameterFit`).
         """
         from .training import fit_hyperparameters
 
@@ -503,14 +512,15 @@ class GPMap:
         )
         self._hp = Hyperparameters.from_any(result.hyperparameters)
         self.reset()
-        return result
+        self.hyperparameter_fit_ = result
+        return self
 
     def fit_occupancy(self, xyz, labels) -> tuple[float, float]:
         """Fit the PLSC parameters α, β to labelled points (1 = occupied) by maximum likelihood.
 
         Returns the new ``(occupancy_alpha, occupancy_beta)``.
         """
-        mean, var = self.query(xyz)
+        mean, var = self.predict(xyz)
         self.occupancy_alpha, self.occupancy_beta = fit_plsc(
             mean, var, labels, alpha0=self.occupancy_alpha, beta0=self.occupancy_beta
         )

@@ -149,7 +149,9 @@ def run_bunny(cfg: BunnyConfig, progress: Callable[[str], None] | None = None) -
             max_points_per_gp=cfg.max_points_per_gp,
             seed=cfg.seed,
         )
-        fit = probe.fit_hyperparameters([tuple(s) for s in scans], max_blocks=cfg.train_blocks)
+        fit = probe.fit_hyperparameters(
+            [tuple(s) for s in scans], max_blocks=cfg.train_blocks
+        ).hyperparameter_fit_
         hp = fit.hyperparameters
         fit_info = {
             "hyperparameters": hp,
@@ -183,7 +185,7 @@ def run_bunny(cfg: BunnyConfig, progress: Callable[[str], None] | None = None) -
         rec["octomap_seconds"] = om.update(scan.points, scan.origins)
         for name, m in gps.items():
             say(f"scan {t + 1}/{len(scans)} ({scan.name}): {name.replace('_', ' ')}")
-            stats = m.update(scan.points, scan.origins)
+            stats = m.update(scan.points, scan.origins).last_update_
             rec[name] = _gp_stats(stats, m.refresh())
         say(f"scan {t + 1}/{len(scans)} ({scan.name}): evaluation")
         probs = {"octomap": om.occupancy(band.xyz)}

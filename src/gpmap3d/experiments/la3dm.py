@@ -78,8 +78,10 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
         seed=cfg.seed,
     )
     say("training hyperparameters")
-    fit = GPMap(**common, hyperparameters=cfg.init_hyperparameters).fit_hyperparameters(
-        [(s.points, s.origins) for s in gp_scans], max_blocks=cfg.train_blocks
+    fit = (
+        GPMap(**common, hyperparameters=cfg.init_hyperparameters)
+        .fit_hyperparameters([(s.points, s.origins) for s in gp_scans], max_blocks=cfg.train_blocks)
+        .hyperparameter_fit_
     )
     hp = fit.hyperparameters
 
@@ -88,7 +90,7 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
     om_seconds = [om.update(s.points, s.origins) for s in mapped]
     say("GP map (local)")
     m = GPMap(**common, hyperparameters=hp)
-    gp_stats = [m.update(s.points, s.origins) for s in gp_scans]
+    gp_stats = [m.update(s.points, s.origins).last_update_ for s in gp_scans]
 
     say(f"GP map on a local Dask cluster of {cfg.dask_workers} workers")
     dask = _dask_run(common, hp, gp_scans, cfg.dask_workers, m)

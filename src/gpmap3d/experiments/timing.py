@@ -90,7 +90,7 @@ def time_gpmap(scans: Sequence, **gpmap_kwargs) -> dict:
         state) and ``map`` (the GPMap itself, for queries).
     """
     m = GPMap(**gpmap_kwargs)
-    stats = [m.update(s.points, s.origins) for s in scans]
+    stats = [m.update(s.points, s.origins).last_update_ for s in scans]
     post = m.refresh()
     per = [s.seconds for s in stats]
     return {

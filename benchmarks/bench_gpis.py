@@ -5,7 +5,8 @@ Usage::
     .venv/bin/python benchmarks/bench_gpis.py --data ../shared/data --out gpis_out
 
 1. A unit sphere sampled with 2,000 points plus Gaussian noise (σ = 1% of the radius),
-   Matérn 5/2 SGPR with 300 inducing points: Chamfer-L1 against the exact sphere.
+   Matérn 5/2 SGPR with 300 inducing points: Chamfer-L1 against the exact sphere, and
+   the fitted noise level in input units (``hyperparameters_``) against the true 0.01.
 2. ``run_study`` (the code behind ``gpmap3d study``) on ``bullet3_objects/duck.obj``.
 """
 
@@ -42,7 +43,7 @@ def sphere(seed: int = 0) -> dict:
         "accuracy": s.accuracy,
         "completeness": s.completeness,
         "seconds": seconds,
-        "noise_std_fitted": g.hyperparameters_["noise_std"]["points"],
+        "noise_std_fitted": g.hyperparameters_["noise_std"]["points"],  # input units
     }
 
 
@@ -54,7 +55,10 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     sph = sphere()
-    print(f"sphere: Chamfer-L1 {sph['chamfer_l1']:.4f} (radius 1), {sph['seconds']:.1f} s")
+    print(
+        f"sphere: Chamfer-L1 {sph['chamfer_l1']:.4f} (radius 1), fitted noise "
+        f"{sph['noise_std_fitted']:.4f} (true 0.01), {sph['seconds']:.1f} s"
+    )
     obj = load_object(Path(args.data) / "bullet3_objects" / "duck.obj", n_points=2000, seed=0)
     t0 = time.perf_counter()
     r = run_study(

@@ -1,71 +1,102 @@
-"""Storage of the BCM information state: paged rows and lower block triangles."""
+"""The BCM information states behind one interface, against NumPy closed forms."""
 
 import numpy as np
+import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from gpmap3d.bcm import LowerTiles, PagedRows
+from gpmap3d.bcm import STATES, BlockState, CellState, new_state
+from gpmap3d.kernels import make_kernel
 
+from .reference import kernel_matrix
 
-def lower_blocks(M: np.ndarray, edges: list[int]) -> np.ndarray:
-    """``M`` with its strict upper blocks set to 0."""
-    out = M.copy()
-    for i in range(len(edges) - 1):
-        out[edges[i] : edges[i + 1], edges[i + 1] :] = 0.0
-    return out
+HP = dict(sigma_f=0.1, ell_m=0.02, ell_s=0.05, noise_std=1e-3)
+SPEC = "matern32*sparse"
+RES = 0.005
 
 
-@settings(max_examples=25, deadline=None)
-@given(n=st.integers(1, 23), pieces=st.integers(1, 6), k=st.integers(1, 9), seed=st.integers(0, 99))
-def test_lower_tiles_hold_identity_plus_grams(n, pieces, k, seed):
-    rng = np.random.default_rng(seed)
-    t = LowerTiles(n, pieces, page=2, dtype=torch.float64, device="cpu")
-    t.extend(3, diagonal=1.0)
-    W1, W2 = rng.normal(size=(k, n)), rng.normal(size=(k + 1, n))
-    t.add_gram_(1, torch.as_tensor(W1))
-    t.add_gram_(1, torch.as_tensor(W2))
-    got = t.gather(np.array([0, 1, 2])).numpy()
-    want = np.eye(n) + W1.T @ W1 + W2.T @ W2
-    np.testing.assert_allclose(got[1], lower_blocks(want, t.edges), rtol=1e-13, atol=1e-13)
-    np.testing.assert_array_equal(got[0], np.eye(n))
-    np.testing.assert_array_equal(got[2], np.eye(n))
-    # the lower triangle is exact, whatever the tiling
-    np.testing.assert_allclose(np.tril(got[1]), np.tril(want), rtol=1e-13, atol=1e-13)
+def prior_args():
+    """Kernel, theta and the (8, 3) cell offsets of a 2×2×2-cell block."""
+    theta = {k: torch.tensor(v, dtype=torch.float64) for k, v in HP.items()}
+    r = (np.arange(2) + 0.5) * RES
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+    return make_kernel(SPEC), theta, torch.as_tensor(offsets), HP["sigma_f"] ** 2
 
 
-def test_lower_tiles_set_gather_copy_round_trip(rng):
-    n = 10
-    t = LowerTiles(n, 4, page=3, dtype=torch.float64, device="cpu")
-    t.extend(5)
-    M = rng.normal(size=(2, n, n))
-    t.set(np.array([4, 1]), torch.as_tensor(M))
-    back = t.gather(np.array([4, 1])).numpy()
-    for i in range(2):
-        np.testing.assert_array_equal(back[i], lower_blocks(M[i], t.edges))
-    u = LowerTiles(n, 4, page=3, dtype=torch.float64, device="cpu")
-    u.extend(1)
-    u.copy_row(0, t, 1)
-    np.testing.assert_array_equal(u.gather(np.array([0])).numpy()[0], back[1])
-    # full() writes the lower blocks only, into a caller's buffer
-    buf = torch.full((n, n), 7.0, dtype=torch.float64)
-    t.full(4, buf)
-    np.testing.assert_array_equal(np.tril(buf.numpy()), np.tril(back[0]))
+@pytest.mark.parametrize("kind", sorted(STATES))
+def test_contract_prior_round_trip_take(kind, rng):
+    """Every state: new rows hold the prior; to_arrays/append_arrays and take are exact."""
+    kernel, theta, offsets, k0 = prior_args()
+    s = new_state(kind, kernel, theta, offsets, k0)
+    assert type(s) is STATES[kind] and s.kind == kind and len(s) == 0
+    s.extend(3)
+    mean, var = s.mean_var(np.arange(3))
+    np.testing.assert_array_equal(mean.numpy(), 0.0)
+    np.testing.assert_allclose(var.numpy(), k0, rtol=1e-12)
+    # Fuse something into rows 0 and 2 (two items share row 2 in the block state).
+    Q = offsets.shape[0]
+    if kind == "cell":
+        a, b = rng.normal(size=(2, Q)), rng.uniform(1.0, 5.0, (2, Q)) / k0
+        batches = [(np.array([0, 1]), torch.as_tensor(a), torch.as_tensor(b))]
+    else:
+        a, b = rng.normal(size=(3, Q, 4)), rng.normal(size=(3, Q))
+        batches = [(np.array([0, 1, 1]), torch.as_tensor(a), torch.as_tensor(b))]
+    assert s.fuse(np.array([0, 2]), batches) >= 0
+    arrays = s.to_arrays()
+    assert {k: v.shape for k, v in arrays.items()} == type(s).array_shapes(3, Q)
+    back = new_state(kind, kernel, theta, offsets, k0)
+    back.append_arrays(arrays)
+    for k, v in back.to_arrays().items():
+        np.testing.assert_array_equal(v, arrays[k])
+    want = [t.numpy() for t in s.mean_var(np.arange(3))]
+    # A loaded block state recomputes every posterior, even at the prior: round-off only.
+    for got, ref in zip(back.mean_var(np.arange(3)), want, strict=True):
+        np.testing.assert_allclose(got.numpy(), ref, rtol=1e-12, atol=1e-18)
+    t = s.take(np.array([2, 0]))
+    for got, ref in zip(t.mean_var(np.arange(2)), want, strict=True):
+        np.testing.assert_array_equal(got.numpy(), ref[[2, 0]])
+    np.testing.assert_array_equal(
+        s.cell_mean_var(np.array([2, 0]), np.array([5, 1]))[0].numpy(), want[0][[2, 0], [5, 1]]
+    )
+    assert s.nbytes > 0 and s.refresh() == 0  # nothing left deferred after the queries
 
 
-def test_lower_tiles_use_five_eighths_of_full_matrices():
-    t = LowerTiles(1000, 4, page=8, dtype=torch.float64, device="cpu")
-    t.extend(8)
-    full = PagedRows((1000, 1000), 8, 0.0, dtype=torch.float64, device="cpu")
-    full.extend(8)
-    assert t.nbytes / full.nbytes == 10 / 16
+def test_cell_fusion_equals_eqs_21_22(rng):
+    """Per-cell BCM: mean = Σ μ/σ² / λ, var = 1/λ with λ = λ0 + Σ (1/σ² − λ0)."""
+    kernel, theta, offsets, k0 = prior_args()
+    s = CellState.at_prior(kernel, theta, offsets, k0)
+    s.extend(2)
+    Q, lam0 = offsets.shape[0], 1 / k0
+    mus, s2s = rng.normal(0, 0.01, (3, Q)), rng.uniform(0.1, 0.9, (3, Q)) * k0
+    for mu, s2 in zip(mus, s2s, strict=True):  # three experts on block 1, one scan each
+        inc = [
+            (np.array([0]), torch.as_tensor(mu / s2)[None], torch.as_tensor(1 / s2 - lam0)[None])
+        ]
+        s.fuse(np.array([1]), inc)
+    lam = lam0 + (1 / s2s - lam0).sum(0)
+    mean, var = s.mean_var(np.array([1, 0]))
+    np.testing.assert_allclose(mean[0].numpy(), (mus / s2s).sum(0) / lam, rtol=1e-12)
+    np.testing.assert_allclose(var[0].numpy(), 1 / lam, rtol=1e-12)
+    np.testing.assert_array_equal(mean[1].numpy(), 0.0)  # block 0 untouched
 
 
-def test_paged_rows_zero_and_filled_pages():
-    z = PagedRows((3,), 2, 0.0, dtype=torch.float64, device="cpu")
-    f = PagedRows((3,), 2, 2.5, dtype=torch.float64, device="cpu")
-    for p in (z, f):
-        p.extend(3)
-        assert len(p) == 3 and len(p.pages) == 2
-    assert not z.gather(np.arange(3)).any()
-    assert (f.gather(np.arange(3)) == 2.5).all()
+def test_block_fusion_equals_whitened_closed_form(rng):
+    """Per-block BCM in the whitened basis: Λ̃ = I + Σ Ut Utᵀ, ξ̃ = Σ ξ_w; the posterior is
+    mean = L0 Λ̃⁻¹ ξ̃, var = diag(L0 Λ̃⁻¹ L0ᵀ), and Λ = L0⁻ᵀ Λ̃ L0⁻¹ in the cell basis."""
+    kernel, theta, offsets, k0 = prior_args()
+    s = BlockState.at_prior(kernel, theta, offsets, k0)
+    s.extend(2)
+    Q = offsets.shape[0]
+    Ut, xi_w = rng.normal(0, 0.5, (3, Q, 5)), rng.normal(0, 0.1, (3, Q))
+    s.fuse(np.array([7, 1]), [(np.array([1, 1, 1]), torch.as_tensor(Ut), torch.as_tensor(xi_w))])
+    assert s.n_stale == 1
+    L0 = np.linalg.cholesky(kernel_matrix(SPEC, offsets.numpy(), offsets.numpy(), HP))
+    lam_w = np.eye(Q) + sum(u @ u.T for u in Ut)
+    cov = L0 @ np.linalg.solve(lam_w, L0.T)
+    mean, var = s.mean_var(np.array([1]))
+    np.testing.assert_allclose(mean[0].numpy(), L0 @ np.linalg.solve(lam_w, xi_w.sum(0)), 1e-10)
+    np.testing.assert_allclose(var[0].numpy(), np.minimum(np.diag(cov), k0), rtol=1e-10)
+    xi, lam = s.information(np.array([1]))
+    L0_inv = np.linalg.inv(L0)
+    np.testing.assert_allclose(lam[0].numpy(), L0_inv.T @ lam_w @ L0_inv, rtol=1e-8)
+    np.testing.assert_allclose(xi[0].numpy(), L0_inv.T @ xi_w.sum(0), rtol=1e-8)
+    assert s.n_stale == 0

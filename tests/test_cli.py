@@ -1,10 +1,16 @@
+import importlib.metadata
 import json
+import runpy
+import sys
 
 import numpy as np
 import pytest
 import trimesh
 
-from gpmap3d.cli import main
+from gpmap3d import GPMap
+from gpmap3d.cli import main, parser
+from gpmap3d.cli.options import map_params
+from gpmap3d.cli.progress import Status
 from gpmap3d.datasets import synthetic
 from gpmap3d.io import read_occupancy, read_points
 
@@ -19,6 +25,23 @@ def assert_closed_around_each_shape(path):
     return np.abs(scene.signed_distance(mesh.vertices))
 
 
+def assert_summary_error_matches_the_written_mesh(out, resolution):
+    """The demo's ``mesh_error_m`` (vertex distances, scored in memory) against an
+    independent score of ``mesh.ply`` read back: the analytic distance at 20,000 points
+    sampled uniformly on its faces (trimesh). The two measure the same surface at different
+    points, so they agree to a fraction of a cell: median within 0.1 resolution, 95th
+    percentile within 0.5 resolution, maximum within 0.25 resolution (the largest
+    differences measured on the three demos of this file: 0.03, 0.27 and 0.07 resolutions)."""
+    summary = json.loads((out / "summary.json").read_text())["mesh_error_m"]
+    mesh = trimesh.load(out / "mesh.ply", process=False)
+    pts, _ = trimesh.sample.sample_surface(mesh, 20_000, seed=0)
+    err = np.abs(synthetic.demo_scene().signed_distance(pts))
+    assert summary["median"] == pytest.approx(np.median(err), abs=0.1 * resolution)
+    assert summary["p95"] == pytest.approx(np.percentile(err, 95), abs=0.5 * resolution)
+    assert summary["max"] == pytest.approx(err.max(), abs=0.25 * resolution)
+    return summary
+
+
 def test_version_and_config(capsys):
     with pytest.raises(SystemExit) as e:
         main(["--version"])
@@ -27,6 +50,71 @@ def test_version_and_config(capsys):
     assert main(["config"]) == 0
     cfg = json.loads(capsys.readouterr().out)
     assert cfg["map"]["max_points_per_gp"] == 100 and "jitter_max" in cfg["settings"]
+
+
+def test_console_script_and_python_m(monkeypatch, capsys):
+    """``gpmap3d = "gpmap3d.cli:main"`` and ``python -m gpmap3d.cli`` reach the same main."""
+    (script,) = importlib.metadata.entry_points(group="console_scripts", name="gpmap3d")
+    assert script.load() is main
+    monkeypatch.setattr(sys, "argv", ["gpmap3d", "config"])
+    with pytest.raises(SystemExit) as e:
+        runpy.run_module("gpmap3d.cli", run_name="__main__")
+    assert e.value.code == 0 and "jitter_max" in json.loads(capsys.readouterr().out)["settings"]
+
+
+def test_parser_map_defaults_are_the_gpmap_defaults():
+    """The map options default to GPMap's constructor; the demo differs only in chunking."""
+    ref = GPMap()
+    assert ref.hyperparameters == {  # the README's table
+        "sigma_f": 0.1078,
+        "ell_m": 0.05894,
+        "ell_s": 0.06704,
+        "noise_std": 2.616e-4,
+    }
+    for argv, cap in ((["map", "s.ply"], ref.max_points_per_gp), (["demo"], None)):
+        a = parser().parse_args([*argv, "--out", "o"])
+        got = (a.resolution, a.block_size, a.kernel, a.gap, a.update, a.seed, a.device, a.dtype)
+        want = (ref.resolution, ref.block_size, ref.kernel.spec, ref.gap, ref.update_mode)
+        want += (ref.seed, str(ref.device), str(ref.dtype).removeprefix("torch."))
+        assert got == want, argv
+        assert {k: getattr(a, k) for k in ref.hyperparameters} == ref.hyperparameters
+        assert a.max_points_per_gp == cap
+        m = GPMap(**map_params(a))
+        assert (m.hyperparameters, m.max_points_per_gp, m.kernel.spec) == (
+            ref.hyperparameters,
+            cap,
+            ref.kernel.spec,
+        )
+    assert ref.max_points_per_gp == 100
+
+
+def test_status_prints_timestamped_lines_when_disabled(capsys):
+    with Status("x", enabled=False) as status:
+        status("step one")
+        status.note("kept")
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and lines[1] == "kept"
+    assert lines[0].startswith("[") and lines[0].endswith(" s] step one")
+    float(lines[0][1:].split(" s]")[0])  # the elapsed seconds
+
+
+def test_small_demo_scores_its_mesh(tmp_path, capsys):
+    """A fast demo (2 scans, 30² rays, 4 mm cells): files, printed lines and the mesh error."""
+    out, res = tmp_path / "demo", 0.004
+    argv = ["demo", "--out", str(out), "--scans", "2", "--rays", "30", "--resolution", str(res)]
+    assert main([*argv, "--no-progress", "--no-pictures"]) == 0
+    text = capsys.readouterr().out
+    assert "scan 2/2:" in text and "seconds per scan" in text
+    assert "mesh distance to the true surface" in text
+    assert sorted(p.name for p in out.iterdir()) == [
+        "map.gpmap",
+        "mesh.ply",
+        "occupancy.npz",
+        "summary.json",
+    ]
+    err = assert_summary_error_matches_the_written_mesh(out, res)
+    # Two scans see the scene from two sides only; the mesh still lies within a few cells.
+    assert err["median"] < 0.25 * res and err["p95"] < 1.5 * res and err["max"] < 3 * res
 
 
 @pytest.mark.slow
@@ -59,6 +147,7 @@ def test_demo_writes_all_outputs_and_a_closed_accurate_mesh(tmp_path, capsys):
     assert len(grid["xyz"]) == summary["cells"] and ((grid["occupancy"] > 0.5).sum() > 0)
     err = assert_closed_around_each_shape(out / "mesh.ply")
     assert np.percentile(err, 95) < 0.004 and err.max() < 3 * 0.004
+    assert_summary_error_matches_the_written_mesh(out, 0.004)
 
 
 def test_map_from_files_and_sequence(tmp_path, capsys):
@@ -152,10 +241,11 @@ def test_default_demo_meets_its_acceptance_criteria(tmp_path):
     res = summary["config"]["resolution"]
     assert summary["total_seconds"] < 120
     err = assert_closed_around_each_shape(out / "mesh.ply")
-    assert err.max() < 2 * res and summary["mesh_error_m"]["max"] == pytest.approx(err.max())
+    assert err.max() < 2 * res
+    assert_summary_error_matches_the_written_mesh(out, res)
 
 
-def test_map_resume_equals_one_run(tmp_path):
+def test_map_resume_equals_one_run(tmp_path, capsys):
     """`map` writes map.gpmap; `map --resume` continues it like one run of all scans."""
     scans = synthetic.demo_scans(n_scans=3, n_rays=(16, 16), seed=4)
     files = []
@@ -166,7 +256,9 @@ def test_map_resume_equals_one_run(tmp_path):
     assert main(["map", *files, "--out", str(tmp_path / "all"), *opts]) == 0
     assert main(["map", *files[:2], "--out", str(tmp_path / "a"), *opts]) == 0
     resume = ["--resume", str(tmp_path / "a" / "map.gpmap")]
+    capsys.readouterr()
     assert main(["map", files[2], "--out", str(tmp_path / "b"), *resume, *opts]) == 0
+    assert f"resuming {resume[1]}: 2 scans, " in capsys.readouterr().out
     from gpmap3d import GPMap
 
     one, two = GPMap.load(tmp_path / "all" / "map.gpmap"), GPMap.load(tmp_path / "b" / "map.gpmap")

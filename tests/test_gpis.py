@@ -1,4 +1,5 @@
-"""GPIS: SGPR against the exact GP and GPyTorch, and reconstructions of analytic shapes."""
+"""GPIS: SGPR against the exact GP and GPyTorch, GPIS against NumPy GPs, and reconstructions
+of analytic shapes. The implicit function is positive inside."""
 
 import itertools
 
@@ -8,9 +9,11 @@ import torch
 
 from gpmap3d import InputError, NotFittedError, config
 from gpmap3d import evaluation as ev
+from gpmap3d.exceptions import ConvergenceWarning
 from gpmap3d.gpis import GPIS, sgpr_bound, sgpr_predict
 from gpmap3d.gpis.preprocess import estimate_normals
 from gpmap3d.kernels import make_kernel
+from gpmap3d.types import Prediction
 
 from .reference import exact_gp, kernel_matrix, log_marginal_likelihood
 
@@ -145,7 +148,7 @@ def test_noisy_unit_sphere_chamfer_below_one_percent(icosphere):
     assert g.hyperparameters_["noise_std"]["points"] == pytest.approx(0.01, rel=0.3)
     assert g.history_[-1] > g.history_[0]
     mean, _ = g.predict([[0, 0, 0], [0, 0, 1.5], [0, 0, 1.0]])
-    assert mean[0] < 0 < mean[1] and abs(mean[2]) < 0.02  # negative inside
+    assert mean[0] > 0 > mean[1] and abs(mean[2]) < 0.02  # positive inside
     p = g.occupancy([[0, 0, 0], [0, 0, 1.5]])
     assert p[0] > 0.99 and p[1] < 0.01
 
@@ -193,13 +196,197 @@ def test_normalisation_is_undone_on_output(icosphere):
     assert s.chamfer_l1 < 0.2 * a.default_resolution() * scale  # same surface, other lattice
 
 
-def test_exact_model_agrees_with_sgpr_on_many_inducing_points():
-    pts, _ = sphere_points(300)
-    e = GPIS(model="exact", seed=0, maxiter=50).fit(pts)
-    s = GPIS(model="sgpr", num_inducing=300, seed=0, maxiter=50).fit(pts)
-    q = np.random.default_rng(4).uniform(-1, 1, (30, 3))
-    np.testing.assert_allclose(e.predict(q).mean, s.predict(q).mean, atol=0.02)
-    assert e.inducing_points_ is None and s.inducing_points_.shape == (300, 3)
+FIXED = {"sigma_f": 0.7, "ell_m": 0.3, "noise_std": 0.02}  # normalised units
+TOPOLOGY_NOISE = 0.05
+
+
+def small_object(n=80):
+    """A noisy sphere of radius 3 centred at (1, -2, 0.5): normalisation is not the identity."""
+    pts, _ = sphere_points(n, seed=7)
+    return 3.0 * pts + np.array([1.0, -2.0, 0.5])
+
+
+def normalised_problem(g, pts):
+    """What a "centre+sphere" GPIS regresses on, rebuilt from the thesis's recipe.
+
+    Bounding-box centre c, scale s = largest distance from c; inputs (x - c) / s, then the
+    centre (target +1, inside) and 64 points on the sphere of radius 2 (target -1); noise
+    ``FIXED["noise_std"]`` on the surface points, ``TOPOLOGY_NOISE`` on the others.
+    """
+    c = 0.5 * (pts.min(0) + pts.max(0))
+    s = np.linalg.norm(pts - c, axis=1).max()
+    u = (pts - c) / s
+    n = len(pts)
+    X = g.training_inputs_  # the sphere's positions are taken from the model, checked here
+    np.testing.assert_allclose(X[:n], u, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(X[n], 0.0)
+    np.testing.assert_allclose(np.linalg.norm(X[n + 1 :], axis=1), 2.0, rtol=1e-14)
+    assert len(X) == n + 1 + 64
+    y = np.r_[np.zeros(n), 1.0, -np.ones(64)]
+    noise = np.r_[np.full(n, FIXED["noise_std"] ** 2), np.full(65, TOPOLOGY_NOISE**2)]
+    return c, s, X, y, noise
+
+
+def test_exact_gpis_with_fixed_hyperparameters_is_a_numpy_gp():
+    """Exact GPIS = an independent float64 GP on the normalised problem, to 1e-8."""
+    pts = small_object()
+    g = GPIS(model="exact", train=False, topology="centre+sphere", hyperparameters=FIXED).fit(pts)
+    c, s, X, y, noise = normalised_problem(g, pts)
+    q = c + s * np.random.default_rng(3).uniform(-1.3, 1.3, (40, 3))
+    uq = (q - c) / s
+    K = kernel_matrix("matern52", X, X, FIXED) + np.diag(noise)
+    Ks = kernel_matrix("matern52", X, uq, FIXED)
+    mean = s * Ks.T @ np.linalg.solve(K, y)  # input units
+    var = s**2 * (FIXED["sigma_f"] ** 2 - np.einsum("ij,ij->j", Ks, np.linalg.solve(K, Ks)))
+    p = g.predict(q)
+    assert isinstance(p, Prediction)
+    np.testing.assert_allclose(p.mean, mean, rtol=1e-8, atol=1e-10 * s)
+    np.testing.assert_allclose(p.var, var, rtol=1e-8, atol=1e-12 * s**2)
+    sign, logdet = np.linalg.slogdet(K)
+    lml = -0.5 * y @ np.linalg.solve(K, y) - 0.5 * logdet - 0.5 * len(y) * np.log(2 * np.pi)
+    assert g.history_ == [pytest.approx(lml, rel=1e-10)] and sign > 0
+    assert g.inducing_points_ is None
+
+
+def test_sgpr_gpis_with_fixed_hyperparameters_is_a_numpy_sgpr():
+    """SGPR GPIS = Titsias' predictive and bound in float64 NumPy, same Z, to 1e-8."""
+    pts = small_object()
+    g = GPIS(
+        model="sgpr",
+        num_inducing=30,
+        train=False,
+        topology="centre+sphere",
+        hyperparameters=FIXED,
+    ).fit(pts)
+    c, s, X, y, noise = normalised_problem(g, pts)
+    Z = (g.inducing_points_ - c) / s
+    assert Z.shape == (30, 3)
+    q = c + s * np.random.default_rng(4).uniform(-1.3, 1.3, (40, 3))
+    uq = (q - c) / s
+    Kmm = kernel_matrix("matern52", Z, Z, FIXED)
+    Kmn = kernel_matrix("matern52", Z, X, FIXED)
+    Kmq = kernel_matrix("matern52", Z, uq, FIXED)
+    Sigma = np.linalg.inv(Kmm + (Kmn / noise) @ Kmn.T)  # (Kmm + Kmn Λ⁻¹ Knm)⁻¹
+    mean = s * Kmq.T @ Sigma @ (Kmn / noise) @ y
+    var = s**2 * (
+        FIXED["sigma_f"] ** 2
+        - np.einsum("ij,ij->j", Kmq, np.linalg.solve(Kmm, Kmq))
+        + np.einsum("ij,ij->j", Kmq, Sigma @ Kmq)
+    )
+    p = g.predict(q)
+    np.testing.assert_allclose(p.mean, mean, rtol=1e-8, atol=1e-10 * s)
+    np.testing.assert_allclose(p.var, var, rtol=1e-8, atol=1e-10 * s**2)
+    # Collapsed bound: log N(y | 0, Qnn + Λ) - tr(Λ⁻¹ (Knn - Qnn)) / 2.
+    C = Kmn.T @ np.linalg.solve(Kmm, Kmn) + np.diag(noise)
+    sign, logdet = np.linalg.slogdet(C)
+    trace = np.sum((FIXED["sigma_f"] ** 2 - np.diag(C - np.diag(noise))) / noise)
+    bound = (
+        -0.5 * y @ np.linalg.solve(C, y) - 0.5 * logdet - 0.5 * len(y) * np.log(2 * np.pi)
+    ) - 0.5 * trace
+    assert sign > 0 and g.history_ == [pytest.approx(bound, rel=1e-9)]
+
+
+def normal_cdf(z):
+    """Φ by math.erfc (accurate in both tails), independent of scipy.special.ndtr."""
+    from math import erfc, sqrt
+
+    return np.array([0.5 * erfc(-v / sqrt(2)) for v in z])
+
+
+def test_sign_convention_is_positive_inside():
+    pts, _ = sphere_points(400, seed=2)
+    g = GPIS(num_inducing=60, seed=0).fit(pts)
+    mean, var = g.predict([[0, 0, 0], [0, 0, 1.6]])
+    assert mean[0] > 0 > mean[1]
+    p = g.occupancy([[0, 0, 0], [0, 0, 1.6]])
+    assert p[0] > 0.5 > p[1]
+    np.testing.assert_allclose(p, normal_cdf(mean / np.sqrt(var)), rtol=1e-12)
+    grid = g.grid(resolution=0.2)
+    centre = np.argmin(np.linalg.norm(grid.xyz, axis=1))
+    assert grid.mean[centre] > 0 and grid.occupancy[centre] > 0.5
+    # Faces face outwards: the signed volume of the closed mesh is positive (4/3 π).
+    v, f, _ = g.mesh()
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    volume = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6
+    assert volume == pytest.approx(4 / 3 * np.pi, rel=0.05)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"hyperparameters": {"lengthscale": 0.3}}, r"lengthscale.*accepted keys.*ell_m"),
+        ({"hyperparameters": {"sigma": 1.0}}, r"'sigma'.*`hyperparameters`.*accepted keys"),
+        ({"bounds": {"lengthscale": (0.1, 1.0)}}, r"`bounds`.*accepted keys.*ell_m"),
+        ({"bounds": {"ell_s": (0.1, 1.0)}}, r"'ell_s'.*accepted keys"),
+        ({"kernel": "thinplate", "hyperparameters": {"ell_m": 0.3}}, "thin-plate radius"),
+        ({"hyperparameters": {"ell_m": -1.0}}, r"ell_m.*positive"),
+        ({"bounds": {"ell_m": (1.0, 0.1)}}, "0 < low < high"),
+        ({"hyperparameters": [("ell_m", 0.3)]}, "must be a dict"),
+    ],
+)
+def test_unknown_or_bad_hyperparameters_are_refused(kwargs, match, monkeypatch):
+    def no_work(*args, **kw):
+        raise AssertionError("validation must come before any work")
+
+    monkeypatch.setattr("gpmap3d.gpis.model.training_set", no_work)
+    with pytest.raises(InputError, match=match):
+        GPIS(num_inducing=20, **kwargs).fit(sphere_points(100)[0])
+
+
+def test_ell_m_is_honoured():
+    pts, _ = sphere_points(300, seed=3)
+    fixed = GPIS(num_inducing=40, train=False, hyperparameters={"ell_m": 0.05}).fit(pts)
+    assert fixed.hyperparameters_normalised_["ell_m"] == 0.05
+    assert fixed._state.theta["ell_m"].item() == 0.05
+    default = GPIS(num_inducing=40, train=False).fit(pts)
+    assert default.hyperparameters_normalised_["ell_m"] == 0.5
+    assert fixed.history_[0] != pytest.approx(default.history_[0], rel=1e-3)
+    # As a starting value: the first point of the optimisation is the fixed model.
+    start = GPIS(num_inducing=40, maxiter=2, hyperparameters={"ell_m": 0.05})
+    with pytest.warns(ConvergenceWarning):
+        start.fit(pts)
+    assert start.history_[0] == pytest.approx(fixed.history_[0], rel=1e-12)
+
+
+def test_hyperparameters_are_reported_in_input_units():
+    pts, _ = sphere_points(300, seed=4)
+    a = GPIS(num_inducing=40, seed=0).fit(pts)
+    b = GPIS(num_inducing=40, seed=0).fit(10.0 * pts)
+    s = a.normalisation_.scale
+    for k in ("sigma_f", "ell_m", "topology_noise_std"):
+        assert b.hyperparameters_[k] == pytest.approx(10 * a.hyperparameters_[k], rel=1e-5)
+        assert a.hyperparameters_[k] == pytest.approx(s * a.hyperparameters_normalised_[k])
+    noise = a.hyperparameters_["noise_std"]["points"]
+    assert b.hyperparameters_["noise_std"]["points"] == pytest.approx(10 * noise, rel=1e-5)
+    # Far from the data the variance is the prior, (sigma_f in input units)².
+    far = b.predict([[0.0, 0.0, 1e4]]).var[0]
+    assert far == pytest.approx(b.hyperparameters_["sigma_f"] ** 2, rel=1e-9)
+    assert b.prior_variance == pytest.approx(far, rel=1e-9)
+    t = GPIS(kernel="thinplate", num_inducing=40, seed=0).fit(pts)
+    assert "ell_m" not in t.hyperparameters_
+    assert t.hyperparameters_["ell_s"] == pytest.approx(t.kernel_.radius * t.normalisation_.scale)
+
+
+def test_mesh_variance_threshold_and_level():
+    pts, _ = sphere_points(400, seed=5)
+    g = GPIS(num_inducing=60, seed=0).fit(pts)
+    assert g.surface_variance() == pytest.approx(
+        config.settings.surface_variance_ratio * g.hyperparameters_["sigma_f"] ** 2
+    )
+    full = g.mesh(variance_threshold=None)
+    auto = g.mesh()  # the default, as GPMap.mesh
+    explicit = g.mesh(variance_threshold=g.surface_variance())
+    np.testing.assert_array_equal(auto.faces, explicit.faces)
+    assert 0 < len(auto.faces) <= len(full.faces)
+    cut = np.quantile(full.vertex_variance, 0.5)
+    some = g.mesh(variance_threshold=cut)
+    assert len(some.faces) < len(full.faces) and some.vertex_variance.max() <= 1.5 * cut
+    # The level set at +0.1 lies inside: the normal-offset targets make |∇f| about 1.
+    r0 = np.median(np.linalg.norm(full.vertices, axis=1))
+    r1 = np.median(np.linalg.norm(g.mesh(level=0.1).vertices, axis=1))
+    assert r1 == pytest.approx(r0 - 0.1, abs=0.02)
+    with pytest.raises(InputError, match="variance_threshold"):
+        g.mesh(variance_threshold="automatic")
 
 
 def test_sensor_labels_get_their_own_noise():
@@ -220,14 +407,14 @@ def test_options_and_reproducibility():
     b = GPIS(num_inducing=40, inducing_init="fps", seed=1).fit(pts)
     assert a.hyperparameters_ == b.hyperparameters_
     z = GPIS(num_inducing=30, optimize_inducing=True, maxiter=15, seed=0)
-    with pytest.warns(Warning):  # 15 iterations do not converge
+    with pytest.warns(ConvergenceWarning):  # 15 iterations do not converge
         z.fit(pts)
     assert not np.allclose(
         z.inducing_points_, GPIS(num_inducing=30, train=False).fit(pts).inducing_points_
     )
     for kernel in ("se", "thinplate"):
         g = GPIS(kernel=kernel, num_inducing=40, seed=0, topology="centre+sphere").fit(pts)
-        assert g.predict([[0, 0, 0]]).mean[0] < 0
+        assert g.predict([[0, 0, 0]]).mean[0] > 0
     grid = a.grid(resolution=0.1)
     assert grid.xyz.shape == (len(grid.mean), 3) and np.all(
         (grid.occupancy >= 0) & (grid.occupancy <= 1)

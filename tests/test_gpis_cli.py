@@ -131,3 +131,62 @@ def test_object_errors(tmp_path, capsys):
         == 2
     )
     assert "fewer object points" in capsys.readouterr().err
+
+
+def test_reconstruct_defaults_are_the_gpis_defaults(tmp_path):
+    from gpmap3d.cli import parser
+    from gpmap3d.gpis import GPIS
+
+    a = parser().parse_args(["reconstruct", "x.obj", "--out", str(tmp_path)])
+    g = GPIS()
+    assert (a.kernel, a.model, a.inducing, a.inducing_init, a.topology) == (
+        g.kernel,
+        g.model,
+        g.num_inducing,
+        g.inducing_init,
+        g.topology,
+    )
+    assert a.points == load_object.__kwdefaults__["n_points"] and not a.optimize_inducing
+
+
+def test_benchmark_meshes_samples_each_shape_with_the_stated_noise(monkeypatch):
+    """`cluster --benchmark`'s pipeline with GPIS replaced by a recorder: the points given
+    to each GPIS lie on the generated shape with noise of std ``noise_pct`` % of its
+    diagonal, measured independently as the RMS distance to the shape's surface (libigl);
+    15% tolerance for 600 points (the estimate's own spread is about 3%)."""
+    import igl
+
+    import gpmap3d.gpis
+    from gpmap3d.datasets.shapes import benchmark_objects
+    from gpmap3d.experiments.clustering import ClusterConfig, benchmark_meshes
+    from gpmap3d.types import Mesh
+
+    fitted = []
+
+    class Recorder:
+        def __init__(self, **kw):
+            self.kw = kw
+
+        def fit(self, pts):
+            fitted.append((self.kw, pts))
+            self.pts = pts
+            return self
+
+        def mesh(self, **options):  # variance_threshold=None: the whole surface
+            return Mesh(self.pts, np.zeros((0, 3), dtype=np.int64), np.zeros(len(self.pts)))
+
+    monkeypatch.setattr(gpmap3d.gpis, "GPIS", Recorder)
+    cfg = ClusterConfig(n_points=600, num_inducing=40, seed=3)
+    said = []
+    names, labels, meshes = benchmark_meshes(1, cfg, noise_pct=2.0, progress=said.append)
+    assert names == ["box0", "cylinder0", "ellipsoid0"] and said == [f"GPIS of {n}" for n in names]
+    assert labels == ["box", "cylinder", "ellipsoid"]
+    for (kw, pts), (v, _), (_, _, shape) in zip(
+        fitted, meshes, benchmark_objects(1, seed=3), strict=True
+    ):
+        assert kw == {"num_inducing": 40, "seed": 3} and pts.shape == (600, 3)
+        np.testing.assert_array_equal(v, pts)
+        V, F = np.asarray(shape.vertices, np.float64), np.asarray(shape.faces, np.int64)
+        sq, _, _ = igl.point_mesh_squared_distance(pts, V, F)
+        std = 0.02 * np.linalg.norm(shape.extents)
+        assert np.sqrt(np.mean(sq)) == pytest.approx(std, rel=0.15)

@@ -5,6 +5,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy.stats import norm
 
 from gpmap3d import GPMap, InputError, NotFittedError
 from gpmap3d.blocks import decode, extended_members, make_chunks
@@ -54,7 +55,7 @@ def assert_close(got, want, rtol=1e-8):
 def test_one_scan_equals_exact_gp_per_block(small_scans, device):
     points, origin = small_scans[0]
     m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, device=device)
-    stats = m.update(points, origin)
+    stats = m.update(points, origin).last_update_
     assert stats.n_chunks == stats.n_blocks == m.n_blocks and stats.jitter == 0
     for key in some_keys(m):
         mean, var, _, n = exact_block(points, origin, key)
@@ -123,7 +124,7 @@ def test_chunked_blocks_equal_bcm_of_chunk_gps(small_scans, device):
     points, origin = small_scans[0]
     cap = 40
     m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=cap, gap=GAP, seed=7, device=device)
-    stats = m.update(points, origin)
+    stats = m.update(points, origin).last_update_
     assert stats.n_chunks > stats.n_blocks and stats.max_chunk <= cap
     # Reproduce the map's split with the same seeded generator.
     X, y = training_points(points, origin, GAP)
@@ -189,15 +190,29 @@ def test_cell_fusion_does_not_depend_on_scan_order(small_scans, order, seed):
 @settings(
     max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
-def test_query_returns_the_containing_cell(mapped, pts):
+def test_query_returns_the_containing_cell(mapped, mapped_table, pts):
+    """A query returns the cell table's entry of the containing cell (the prior outside
+    predicted blocks), and the occupancy is PLSC of that entry (Kim & Kim, Eq. 23)."""
     xyz = np.array(pts)
-    centres = (np.floor(xyz / RES) + 0.5) * RES
-    a, b = mapped.query(xyz), mapped.query(centres)
-    np.testing.assert_array_equal(a.mean, b.mean)
-    np.testing.assert_array_equal(a.var, b.var)
-    assert np.all(a.var > 0) and np.all(a.var <= mapped.prior_variance)
-    p = mapped.occupancy(xyz)
-    assert np.all((p >= 0) & (p <= 1))
+    a = mapped.query(xyz)
+    ijk = np.floor(xyz / RES).astype(np.int64)
+    want_mean, want_var = np.zeros(len(xyz)), np.full(len(xyz), HP["sigma_f"] ** 2)
+    for i, key in enumerate(map(tuple, ijk)):
+        if key in mapped_table:
+            want_mean[i], want_var[i] = mapped_table[key]
+    np.testing.assert_array_equal(a.mean, want_mean)
+    np.testing.assert_array_equal(a.var, want_var)
+    alpha, beta = mapped.occupancy_alpha, mapped.occupancy_beta
+    plsc = norm.cdf((alpha * want_mean + beta) / np.sqrt(1 + alpha**2 * want_var))
+    np.testing.assert_allclose(mapped.occupancy(xyz), plsc, rtol=1e-12, atol=1e-300)
+
+
+@pytest.fixture(scope="module")
+def mapped_table(mapped):
+    """{cell ijk: (mean, var)} of every predicted cell, from ``cells()`` (whole blocks)."""
+    c = mapped.cells()
+    ijk = np.floor(c.xyz / RES).astype(np.int64)
+    return dict(zip(map(tuple, ijk), zip(c.mean, c.var, strict=True), strict=True))
 
 
 @pytest.fixture(scope="module")
@@ -266,11 +281,11 @@ def test_block_mode_single_chunk_equals_cell_mode(small_scans):
 
 def test_update_stats(small_scans):
     m = GPMap(RES, BS, hyperparameters=HP)
-    s = m.update(*small_scans[0])
+    s = m.update(*small_scans[0]).last_update_
     assert s.scan == 0 and s.n_points == len(small_scans[0][0]) and s.n_train == 2 * s.n_points
     assert s.n_blocks == s.n_new_blocks == m.n_blocks and s.n_chunks >= s.n_blocks
     assert s.seconds >= s.predict_seconds > 0 and s.update_seconds >= 0
-    s2 = m.update(*small_scans[1])
+    s2 = m.update(*small_scans[1]).last_update_
     assert s2.scan == 1 and s2.n_new_blocks < s2.n_blocks and m.n_updates == 2
     assert set(s2.as_dict()) >= {"jitter", "n_chunks", "seconds"}
 
@@ -279,7 +294,7 @@ def test_jitter_is_reported():
     # Duplicate hits with almost no noise make K singular: the ladder must step in.
     pts = np.tile([[0.01, 0.01, 0.01]], (5, 1))
     m = GPMap(RES, BS, hyperparameters={**HP, "noise_std": 1e-12})
-    s = m.update(pts, [0.5, 0, 0])
+    s = m.update(pts, [0.5, 0, 0]).last_update_
     assert s.jitter > 0
 
 
@@ -304,9 +319,19 @@ def test_bad_parameters(kwargs, match):
 
 
 def test_thinplate_with_long_radius_maps(small_scans):
-    m = GPMap(RES, BS, kernel="thinplate", hyperparameters={**HP, "ell_s": 0.11})
-    m.update(*small_scans[0])
-    assert m.n_blocks > 0 and np.isfinite(m.cells().mean).all()
+    """A thin-plate kernel whose radius covers an extended block maps like any kernel:
+    each block equals the exact GP with k = σ_f² (2r³ − 3Rr² + R³) / R³."""
+    hp = {**HP, "ell_s": 0.11}
+    points, origin = small_scans[0]
+    m = GPMap(RES, BS, kernel="thinplate", hyperparameters=hp, max_points_per_gp=None, gap=GAP)
+    m.update(points, origin)
+    X, y = training_points(points, origin, GAP)
+    for key in some_keys(m, 4):
+        idx = extended_block_points(X, key, BS, RES)
+        mean, var, _ = exact_gp("thinplate", X[idx], y[idx], cell_centres(key, BS, RES), hp)
+        got = cells_of_block(m, key)
+        assert_close(got.mean, mean)
+        assert_close(got.var, var)
 
 
 def test_bad_input_leaves_map_unchanged(small_scans):

@@ -122,3 +122,18 @@ def test_in_place_fast_path_equals_differentiable_path(spec, rng):
         torch.all(fast[torch.cdist(torch.as_tensor(A), torch.as_tensor(B)) >= 1.3] == 0)
         or "sparse" not in spec
     )
+
+
+def test_structure_keys_fused_implementations_by_exact_factor_types():
+    M, S = kernels.Matern32, kernels.Sparse
+    assert kernels.structure(M() * S()) == kernels.structure(S() * M())
+    assert kernels.structure(M()) == (M,)
+    assert kernels.structure(kernels.Product(M(), S(), S())) != kernels.structure(M() * S())
+    assert set(kernels.FUSED) == {kernels.structure(make_kernel("matern32*sparse"))}
+
+
+def test_hyperparameters_live_in_their_own_module():
+    from gpmap3d import hyperparameters
+
+    assert Hyperparameters is hyperparameters.Hyperparameters
+    assert kernels.HYPERPARAMETER_NAMES == ("sigma_f", "ell_m", "ell_s", "noise_std")

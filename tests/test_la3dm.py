@@ -1,7 +1,10 @@
-"""The la3dm loader and held-out labels (issue 7)."""
+"""The la3dm loader, held-out labels (issue 7) and the la3dm benchmark pipeline."""
+
+import json
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from gpmap3d.datasets.la3dm import heldout_labels, load_la3dm, within_range
 from gpmap3d.exceptions import FileFormatError
@@ -44,3 +47,102 @@ def test_load_la3dm(world, origin7):
     np.testing.assert_allclose(scans[6].origins[0], origin7, atol=1e-3)
     r = np.linalg.norm(scans[0].points - scans[0].origins, axis=1)
     assert 0.4 < r.min() and r.max() < 10.5  # SOURCE.md: 0.46-10.27 m
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LA3DM.is_dir(), reason=f"the la3dm data is not at {LA3DM}")
+def test_run_la3dm_scores_equal_an_independent_computation(tmp_path):
+    """One scan mapped, one held out, no Dask: the reported scores are scikit-learn's on
+    labels and probabilities recomputed here (GP map rebuilt with the reported
+    hyperparameters and its PLSC written out with SciPy; OctoMap built with pyoctomap)."""
+    pyoctomap = pytest.importorskip("pyoctomap", reason="run_la3dm needs the 'octomap' extra")
+    from sklearn.metrics import accuracy_score, brier_score_loss, f1_score, roc_auc_score
+
+    from gpmap3d import GPMap
+    from gpmap3d.experiments.la3dm import LA3DMConfig, run_la3dm
+
+    cfg = LA3DMConfig(
+        data=str(LA3DM),
+        out=str(tmp_path),
+        heldout=(1,),
+        mapped=(2,),
+        train_blocks=16,
+        dask_workers=0,
+        pictures=False,
+    )
+    r = run_la3dm(cfg)
+    scans = load_la3dm(LA3DM, cfg.world)
+    held, mapped = scans[0], scans[1]
+    near = np.linalg.norm(mapped.points - mapped.origins, axis=1) <= cfg.max_range
+    xyz, y = heldout_labels([within_range(held, cfg.max_range)], 2 * cfg.resolution, seed=0)
+    assert r["points"] == {
+        "mapped_hits": 3500,
+        "gp_hits_within_range": int(near.sum()),
+        "test_points": len(y),
+        "test_occupied": int(y.sum()),
+    }
+    assert [s["scan"] for s in r["per_scan"]] == [2] and "skipped" in r["dask"]
+
+    def scores(p):
+        return {
+            "auc": roc_auc_score(y, p),
+            "accuracy": accuracy_score(y, p > 0.5),
+            "f1": f1_score(y, p > 0.5),
+            "brier": brier_score_loss(y, p),
+            "known_fraction": np.mean(p != 0.5),
+        }
+
+    def check(reported, expected):
+        for k, v in expected.items():
+            assert reported[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
+
+    m = GPMap(
+        cfg.resolution,
+        cfg.block_size,
+        hyperparameters=r["hyperparameters"],
+        gap=cfg.gap,
+        max_points_per_gp=cfg.max_points_per_gp,
+        seed=cfg.seed,
+    ).update(mapped.points[near], mapped.origins[near])
+    mean, var = m.predict(xyz)
+    for key, (a, b) in (
+        ("gp_cell", r["plsc"]["default"]),
+        ("gp_cell_calibrated", r["plsc"]["calibrated"]),
+    ):
+        p = scipy.stats.norm.cdf((a * mean + b) / np.sqrt(1 + a**2 * var))
+        check(r["scores"][key], scores(p))
+    assert r["plsc"]["default"] == [10 / cfg.resolution, 0.0]
+
+    tree = pyoctomap.OcTree(cfg.resolution)  # every hit, rays truncated at max_range
+    for o in np.unique(mapped.origins, axis=0):
+        pts = np.ascontiguousarray(mapped.points[(mapped.origins == o).all(axis=1)])
+        tree.insertPointCloud(pts, np.ascontiguousarray(o), max_range=cfg.max_range, lazy_eval=True)
+    tree.updateInnerOccupancy()
+    nodes = [tree.search(x) for x in xyz]
+    check(
+        r["scores"]["octomap"],
+        scores(np.array([0.5 if n is None else n.getOccupancy() for n in nodes])),
+    )
+    assert r["totals"]["octomap_leaves"] == tree.getNumLeafNodes()
+
+    report = (tmp_path / "report.md").read_text(encoding="utf-8")
+    assert json.loads((tmp_path / "results.json").read_text())["scores"] == r["scores"]
+    for name, key in (("OctoMap", "octomap"), ("GP map, cell updates (default PLSC)", "gp_cell")):
+        s = r["scores"][key]
+        row = (
+            f"| {name} | {s['auc']:.3f} | {s['accuracy']:.3f} | {s['f1']:.3f} | {s['brier']:.3f} |"
+        )
+        assert row in report
+    assert "time, 1 scans (s)" in report and "Dask" not in report
+
+
+def test_mapped_and_heldout_scans_are_checked(tmp_path):
+    from gpmap3d.exceptions import InputError
+    from gpmap3d.experiments.la3dm import LA3DMConfig, _mapped_scans
+
+    cfg = LA3DMConfig(data="", out=str(tmp_path))
+    assert _mapped_scans(cfg, 12) == (2, 3, 5, 6, 8, 9, 11, 12)
+    with pytest.raises(InputError, match="mapped and held out"):
+        _mapped_scans(LA3DMConfig(data="", out="", heldout=(1,), mapped=(1, 2)), 12)
+    with pytest.raises(InputError, match=r"scan numbers in 1\.\.12"):
+        _mapped_scans(LA3DMConfig(data="", out="", heldout=(13,)), 12)

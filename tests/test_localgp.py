@@ -39,7 +39,7 @@ def test_padded_batch_matches_exact_gp(rng):
         torch.as_tensor(X), torch.as_tensor(y), torch.as_tensor(valid), kernel, theta()
     )
     mean, var = localgp.predict(gps, torch.as_tensor(Xq))
-    mean_f, cov = localgp.predict(gps, torch.as_tensor(Xq), full_cov=True)
+    mean_f, cov = localgp.predict_covariance(gps, torch.as_tensor(Xq))
     lml = localgp.log_marginal_likelihood(gps)
     for i, s in enumerate(sizes):
         m_ref, v_ref, c_ref = exact_gp(SPEC, X[i, :s], y[i, :s], Xq, HP)

@@ -10,7 +10,8 @@ from . import config, kernels
 from ._version import __version__
 from .exceptions import FileFormatError, InputError, NotFittedError, NumericalError
 from .gpmap import GPMap
-from .kernels import Hyperparameters, make_kernel
+from .hyperparameters import Hyperparameters
+from .kernels import make_kernel
 from .types import CellTable, Mesh, Prediction, UpdateStats
 
 __all__ = [

@@ -9,8 +9,13 @@
  * gpmap3d.ckernel checks it against the torch formula; torch remains the path for
  * gradients, GPUs, float32 and every other kernel.
  *
- * The file is compiled with -O3 -ffast-math -mavx2 -mfma -fopenmp (see setup.py); the
- * inputs are finite (validated upstream), which -ffast-math assumes.
+ * The file is compiled with -O3 -ffast-math -fopenmp (see setup.py, which builds it on
+ * x86-64 Linux only); the inputs are finite (validated upstream), which -ffast-math
+ * assumes. Only the three compute functions below are compiled for AVX2 + FMA (the
+ * `#pragma GCC target` region); the module itself loads on any x86-64 CPU, checks the
+ * CPU at import (`cpu_supported()`) and refuses to compute where it lacks AVX2 or FMA,
+ * so gpmap3d.ckernel falls back to torch there instead of dying of an illegal
+ * instruction.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -47,6 +52,12 @@ static const double G[18] = {
     3.5106773388529386607e-14,
     -1.0013974964669030191e-15
 };
+
+/* Whether this CPU has AVX2 and FMA; set once at import. */
+static int cpu_ok = 0;
+
+#pragma GCC push_options
+#pragma GCC target("avx2,fma")
 
 /* One row of covariances from squared distances `dx2 + d[k]`, k < n. */
 __attribute__((noinline)) static void
@@ -119,6 +130,8 @@ pair_cov(const double *A, long nb, long Na, const double *Bt, long Nb, double a,
     }
 }
 
+#pragma GCC pop_options
+
 /* Scratch space for `threads` threads of `per_thread` doubles, or NULL with MemoryError. */
 static double *
 scratch_for(int threads, long per_thread)
@@ -130,6 +143,22 @@ scratch_for(int threads, long per_thread)
     return s;
 }
 
+/* 1 if the CPU can run the compute functions, else 0 with RuntimeError set. */
+static int
+check_cpu(void)
+{
+    if (!cpu_ok)
+        PyErr_SetString(PyExc_RuntimeError,
+                        "gpmap3d._ckernel needs a CPU with AVX2 and FMA; use the torch kernels");
+    return cpu_ok;
+}
+
+static PyObject *
+py_cpu_supported(PyObject *self, PyObject *noargs)
+{
+    return PyBool_FromLong(cpu_ok);
+}
+
 static PyObject *
 py_grid_cov(PyObject *self, PyObject *args)
 {
@@ -137,6 +166,8 @@ py_grid_cov(PyObject *self, PyObject *args)
     long N, mx, my, mz;
     double a, inv_ls, s2;
     int threads;
+    if (!check_cpu())
+        return NULL;
     if (!PyArg_ParseTuple(args, "KlKlKlKldddKi", &X, &N, &ax, &mx, &ay, &my, &az, &mz, &a,
                           &inv_ls, &s2, &out, &threads))
         return NULL;
@@ -160,6 +191,8 @@ py_pair_cov(PyObject *self, PyObject *args)
     long nb, Na, Nb;
     double a, inv_ls, s2;
     int threads;
+    if (!check_cpu())
+        return NULL;
     if (!PyArg_ParseTuple(args, "KllKldddKi", &A, &nb, &Na, &Bt, &Nb, &a, &inv_ls, &s2, &out,
                           &threads))
         return NULL;
@@ -176,6 +209,9 @@ py_pair_cov(PyObject *self, PyObject *args)
 }
 
 static PyMethodDef methods[] = {
+    {"cpu_supported", py_cpu_supported, METH_NOARGS,
+     "cpu_supported() -> bool: whether this CPU has AVX2 and FMA, which the other "
+     "functions need."},
     {"grid_cov", py_grid_cov, METH_VARARGS,
      "grid_cov(X, N, ax, mx, ay, my, az, mz, a, inv_ls, s2, out, threads): raw pointers; "
      "use gpmap3d.ckernel instead."},
@@ -192,5 +228,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_ckernel",
 PyMODINIT_FUNC
 PyInit__ckernel(void)
 {
+    __builtin_cpu_init();
+    cpu_ok = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
     return PyModule_Create(&module);
 }

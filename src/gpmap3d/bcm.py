@@ -14,184 +14,132 @@ prior is the identity, so Λ̃ ⪰ I is always well conditioned (Λ itself has t
 condition number of K**, about 1e10 on a 10³-cell block). A cell or block never
 predicted keeps the prior: mean 0 and variance k(x, x).
 
-Storage is paged (fixed-size pages of rows), so growing the map never copies it.
+Both states share one interface (:class:`InformationState`), so the map never asks
+which one it holds: :meth:`~InformationState.increments` runs the engine call that
+suits the state, :meth:`~InformationState.fuse` applies its result, and
+:meth:`~InformationState.to_arrays` / :meth:`~InformationState.append_arrays` are the
+map file's arrays. Storage is paged (:mod:`gpmap3d.storage`), so growing the map never
+copies it.
 """
 
 from __future__ import annotations
 
+import abc
+import logging
+import time
+from collections.abc import Iterable, Mapping
+from typing import ClassVar
+
 import numpy as np
 import torch
 
-from .localgp import cholesky_jitter
+from . import engine
+from .kernels import Kernel
+from .localgp import cholesky_jitter, prior_factor
+from .storage import LowerTiles, PagedRows
 
-__all__ = ["BlockState", "CellState", "LowerTiles", "PagedRows"]
+__all__ = ["STATES", "BlockState", "CellState", "InformationState", "new_state"]
 
+logger = logging.getLogger(__name__)
 
-class PagedRows:
-    """A growable table of rows of shape ``row_shape``, stored in pages of ``page`` rows."""
-
-    def __init__(self, row_shape: tuple[int, ...], page: int, fill: float, *, dtype, device):
-        self.row_shape = tuple(row_shape)
-        self.page = int(page)
-        self.fill = fill
-        self.dtype = dtype
-        self.device = torch.device(device)
-        self.pages: list[torch.Tensor] = []
-        self.n_rows = 0
-
-    def __len__(self) -> int:
-        return self.n_rows
-
-    @property
-    def nbytes(self) -> int:
-        """Memory held by the pages, bytes (whole pages, used or not)."""
-        return sum(p.element_size() * p.nelement() for p in self.pages)
-
-    def extend(self, n: int) -> None:
-        """Append ``n`` rows filled with ``fill``."""
-        self.n_rows += n
-        while len(self.pages) * self.page < self.n_rows:
-            shape = (self.page, *self.row_shape)
-            if self.fill == 0.0 and self.device.type == "cpu":
-                # numpy's zeros is calloc: the OS hands out zeroed memory on first touch,
-                # while torch.zeros writes every byte once more (7% of a bunny block run).
-                np_dtype = torch.empty(0, dtype=self.dtype).numpy().dtype
-                p = torch.from_numpy(np.zeros(shape, dtype=np_dtype))
-            elif self.fill == 0.0:
-                p = torch.zeros(shape, dtype=self.dtype, device=self.device)
-            else:
-                p = torch.full(shape, self.fill, dtype=self.dtype, device=self.device)
-            self.pages.append(p)
-
-    def row(self, r: int) -> torch.Tensor:
-        """Row ``r`` as a view into its page (writes go to the table)."""
-        page, slot = divmod(int(r), self.page)
-        return self.pages[page][slot]
-
-    def _split(self, rows: np.ndarray):
-        rows = np.asarray(rows, dtype=np.int64)
-        page_of = rows // self.page
-        for p in np.unique(page_of):
-            sel = np.flatnonzero(page_of == p)
-            slots = torch.as_tensor(rows[sel] % self.page, device=self.device)
-            yield int(p), torch.as_tensor(sel, device=self.device), slots
-
-    def gather(self, rows: np.ndarray) -> torch.Tensor:
-        """Rows ``(R, *row_shape)`` at the given row numbers."""
-        out = torch.empty((len(rows), *self.row_shape), dtype=self.dtype, device=self.device)
-        for p, sel, slots in self._split(rows):
-            out[sel] = self.pages[p][slots]
-        return out
-
-    def gather_elements(self, rows: np.ndarray, cols: np.ndarray) -> torch.Tensor:
-        """Elements ``(R,)`` at ``(rows[i], cols[i])`` of 1-D rows."""
-        out = torch.empty(len(rows), dtype=self.dtype, device=self.device)
-        cols_t = torch.as_tensor(np.asarray(cols, dtype=np.int64), device=self.device)
-        for p, sel, slots in self._split(rows):
-            out[sel] = self.pages[p][slots, cols_t[sel]]
-        return out
-
-    def add(self, rows: np.ndarray, values: torch.Tensor) -> None:
-        """Add ``values (R, *row_shape)`` to distinct rows."""
-        for p, sel, slots in self._split(rows):
-            self.pages[p].index_add_(0, slots, values[sel])
-
-    def set(self, rows: np.ndarray, values: torch.Tensor) -> None:
-        """Overwrite distinct rows with ``values (R, *row_shape)``."""
-        for p, sel, slots in self._split(rows):
-            self.pages[p][slots] = values[sel]
+#: One batch of BCM increments: the index of each item's block in the scan's
+#: ``chunks.block_codes``, then the state's own tensors.
+Increments = tuple[np.ndarray, torch.Tensor, torch.Tensor]
 
 
-class LowerTiles:
-    """A growable table of symmetric (Q, Q) matrices, of which only the lower block
-    triangle is stored.
+class InformationState(abc.ABC):
+    """The interface of a BCM information state: one row of information per block.
 
-    Each matrix is cut into ``pieces × pieces`` tiles of ``t = ceil(Q / pieces)`` rows
-    (the last ones zero-padded), and the ``pieces (pieces + 1) / 2`` tiles on or below the
-    diagonal are kept, in pages (:class:`PagedRows`): (pieces + 1) / (2 pieces) of the
-    memory of full matrices (5/8 for 4 pieces: 5.1 GB → 3.2 GB on the bunny's block
-    map), and of the flops of their rank-k updates (torch has no ``syrk``).
-
-    Parameters
-    ----------
-    n : int
-        Matrix size Q.
-    pieces : int
-        Tiles per side.
-    page : int
-        Matrices per page.
+    Rows are the row numbers of :class:`~gpmap3d.blocks.BlockIndex`; a new row holds
+    the prior. Subclasses set :attr:`kind` (the ``update`` mode) and implement the
+    abstract methods; :meth:`fuse` is shared.
     """
 
-    def __init__(self, n: int, pieces: int = 4, page: int = 8, *, dtype, device):
-        self.n = int(n)
-        self.pieces = max(1, min(int(pieces), self.n))
-        t = -(-self.n // self.pieces)  # ceil
-        self.edges = [min(i * t, self.n) for i in range(self.pieces + 1)]
-        self.tiles = [(i, j) for i in range(self.pieces) for j in range(i + 1)]
-        self.store = PagedRows((len(self.tiles), t, t), page, 0.0, dtype=dtype, device=device)
+    #: The ``GPMap(update=...)`` mode this state implements.
+    kind: ClassVar[str]
+    n_cells: int
+    prior_var: float
 
+    @classmethod
+    @abc.abstractmethod
+    def at_prior(
+        cls,
+        kernel: Kernel,
+        theta: Mapping[str, torch.Tensor],
+        offsets: torch.Tensor,
+        prior_var: float,
+    ) -> InformationState:
+        """An empty state for blocks whose cells lie at ``offsets (m³, 3)`` from the corner
+        (its dtype and device are the state's)."""
+
+    @staticmethod
+    @abc.abstractmethod
+    def array_shapes(n_blocks: int, n_cells: int) -> dict[str, tuple[int, ...]]:
+        """Names and shapes of the arrays of :meth:`to_arrays` (the map file's, version 1)."""
+
+    @abc.abstractmethod
     def __len__(self) -> int:
-        return len(self.store)
+        """Number of blocks (rows)."""
 
     @property
-    def page(self) -> int:
-        return self.store.page
-
-    @property
+    @abc.abstractmethod
     def nbytes(self) -> int:
-        """Memory held by the pages, bytes."""
-        return self.store.nbytes
+        """Memory held by the state, bytes."""
 
-    def _spans(self, r: int):
-        """For matrix ``r``: each stored tile (a view, padding cut off) with its rows and
-        columns in the full matrix."""
-        tiles, e = self.store.row(r), self.edges
-        for k, (i, j) in enumerate(self.tiles):
-            rs, cs = slice(e[i], e[i + 1]), slice(e[j], e[j + 1])
-            yield tiles[k, : e[i + 1] - e[i], : e[j + 1] - e[j]], rs, cs
+    @abc.abstractmethod
+    def extend(self, n: int) -> None:
+        """Append ``n`` blocks at the prior."""
 
-    def extend(self, n: int, diagonal: float = 0.0) -> None:
-        """Append ``n`` matrices equal to ``diagonal`` times the identity."""
-        first = len(self.store)
-        self.store.extend(n)
-        if diagonal:
-            for r in range(first, first + n):
-                for tile, rs, cs in self._spans(r):
-                    if rs == cs:
-                        torch.diagonal(tile).fill_(diagonal)
+    @abc.abstractmethod
+    def take(self, rows: np.ndarray) -> InformationState:
+        """A new state holding blocks ``rows`` of this one, in that order."""
 
-    def add_gram_(self, r: int, W: torch.Tensor) -> None:
-        """``M_r += Wᵀ W`` (lower block triangle), in place; ``W`` is (k, Q)."""
-        for tile, rs, cs in self._spans(r):
-            tile.addmm_(W[:, rs].T, W[:, cs])
+    @abc.abstractmethod
+    def increments(self, problem: engine.ScanProblem, executor=None) -> Iterable[Increments]:
+        """Predict every chunk of ``problem`` as this state's BCM increments, in batches."""
 
-    def full(self, r: int, out: torch.Tensor) -> torch.Tensor:
-        """Matrix ``r`` into ``out (Q, Q)``: its lower block triangle (the strict upper
-        blocks of ``out`` are left as they are)."""
-        for tile, rs, cs in self._spans(r):
-            out[rs, cs] = tile
-        return out
+    @abc.abstractmethod
+    def add(self, rows: np.ndarray, a: torch.Tensor, b: torch.Tensor) -> None:
+        """Fuse one batch of increments into blocks ``rows`` (one row per item)."""
 
-    def gather(self, rows: np.ndarray) -> torch.Tensor:
-        """Matrices ``(R, Q, Q)`` at the given rows; their strict upper blocks are 0."""
-        s = self.store
-        out = torch.zeros((len(rows), self.n, self.n), dtype=s.dtype, device=s.device)
-        for i, r in enumerate(np.asarray(rows, dtype=np.int64)):
-            self.full(int(r), out[i])
-        return out
+    def fuse(self, rows: np.ndarray, increments: Iterable[Increments]) -> float:
+        """Fuse every batch of :meth:`increments`; ``rows (K,)`` is the state row of each
+        of the scan's blocks. Returns the seconds spent fusing (not predicting)."""
+        seconds = 0.0
+        for blocks, a, b in increments:
+            t0 = time.perf_counter()
+            self.add(rows[blocks], a, b)
+            seconds += time.perf_counter() - t0
+        return seconds
 
-    def set(self, rows: np.ndarray, values: torch.Tensor) -> None:
-        """Overwrite distinct rows with the lower block triangles of ``values (R, Q, Q)``."""
-        for i, r in enumerate(np.asarray(rows, dtype=np.int64)):
-            for tile, rs, cs in self._spans(int(r)):
-                tile.copy_(values[i, rs, cs])
+    def refresh(self, rows: np.ndarray | None = None) -> int:
+        """Compute now any posterior deferred among ``rows`` (all if None); returns how many."""
+        return 0
 
-    def copy_row(self, dst: int, src: LowerTiles, r: int) -> None:
-        """Row ``dst`` of this table := row ``r`` of ``src`` (same layout)."""
-        self.store.row(dst).copy_(src.store.row(r))
+    @abc.abstractmethod
+    def mean_var(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fused mean and variance (R, m³) of whole blocks."""
+
+    @abc.abstractmethod
+    def cell_mean_var(
+        self, rows: np.ndarray, cols: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fused mean and variance (R,) of single cells ``(rows[i], cols[i])``."""
+
+    @abc.abstractmethod
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Every block's information as host arrays, named and shaped as :meth:`array_shapes`."""
+
+    @abc.abstractmethod
+    def append_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
+        """Append the blocks held in ``arrays`` (as from :meth:`to_arrays`), in order."""
 
 
-class CellState:
+def _host(t: torch.Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy()
+
+
+class CellState(InformationState):
     """Per-cell information state: ξ and λ for every cell of every predicted block.
 
     Parameters
@@ -200,6 +148,11 @@ class CellState:
         Cells per block, m³.
     prior_var : float
         k(x, x); λ0 = 1 / prior_var.
+
+    Notes
+    -----
+    Its :meth:`increments` are computed in full before :meth:`fuse` sees them, so a scan
+    whose prediction fails leaves the state untouched.
     """
 
     kind = "cell"
@@ -210,11 +163,18 @@ class CellState:
         self.xi = PagedRows((n_cells,), page, 0.0, dtype=dtype, device=device)
         self.lam = PagedRows((n_cells,), page, 1.0 / self.prior_var, dtype=dtype, device=device)
 
+    @classmethod
+    def at_prior(cls, kernel, theta, offsets, prior_var) -> CellState:
+        return cls(offsets.shape[0], prior_var, dtype=offsets.dtype, device=offsets.device)
+
+    @staticmethod
+    def array_shapes(n_blocks: int, n_cells: int) -> dict[str, tuple[int, ...]]:
+        return {"xi": (n_blocks, n_cells), "lam": (n_blocks, n_cells)}
+
     def __len__(self) -> int:
         return len(self.xi)
 
     def extend(self, n: int) -> None:
-        """Append ``n`` blocks at the prior."""
         self.xi.extend(n)
         self.lam.extend(n)
 
@@ -224,7 +184,6 @@ class CellState:
         return self.xi.nbytes + self.lam.nbytes
 
     def take(self, rows: np.ndarray) -> CellState:
-        """A new state holding blocks ``rows`` of this one, in that order."""
         t = CellState(self.n_cells, self.prior_var, dtype=self.xi.dtype, device=self.xi.device)
         t.extend(len(rows))
         new = np.arange(len(rows))
@@ -232,53 +191,73 @@ class CellState:
         t.lam.set(new, self.lam.gather(rows))
         return t
 
-    def fuse(self, rows: np.ndarray, dxi: torch.Tensor, dlam: torch.Tensor) -> None:
-        """Eqs. 21-22: add the summed increments ``Σ μ/σ²`` and ``Σ (1/σ² − λ0)`` (R, m³)."""
+    def increments(self, problem, executor=None) -> list[Increments]:
+        """One batch: every block of the scan with its summed ``Σ μ/σ²`` and
+        ``Σ (1/σ² − λ0)`` (K, m³) (:func:`~gpmap3d.engine.cell_increments`)."""
+        dxi, dlam = engine.cell_increments(problem, executor)
+        return [(np.arange(problem.chunks.n_blocks), dxi, dlam)]
+
+    def add(self, rows: np.ndarray, dxi: torch.Tensor, dlam: torch.Tensor) -> None:
+        """Eqs. 21-22: add the summed increments ``Σ μ/σ²`` and ``Σ (1/σ² − λ0)`` (R, m³)
+        to distinct rows."""
         self.xi.add(rows, dxi)
         self.lam.add(rows, dlam)
 
     def mean_var(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """Fused mean and variance (R, m³) of whole blocks."""
         lam = self.lam.gather(rows)
         return self.xi.gather(rows) / lam, 1.0 / lam
 
     def cell_mean_var(
         self, rows: np.ndarray, cols: np.ndarray
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Fused mean and variance (R,) of single cells ``(rows[i], cols[i])``."""
         lam = self.lam.gather_elements(rows, cols)
         return self.xi.gather_elements(rows, cols) / lam, 1.0 / lam
 
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """``xi`` and ``lam`` (K, m³): the information vector and precision of every cell."""
+        rows = np.arange(len(self))
+        return {"xi": _host(self.xi.gather(rows)), "lam": _host(self.lam.gather(rows))}
 
-class BlockState:
+    def append_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
+        rows = np.arange(len(self), len(self) + len(arrays["xi"]))
+        self.extend(len(rows))
+        for table, name in ((self.xi, "xi"), (self.lam, "lam")):
+            table.set(rows, torch.as_tensor(arrays[name], dtype=table.dtype, device=table.device))
+
+
+class BlockState(InformationState):
     """Per-block information state (dependent prediction), whitened by the prior.
 
     Parameters
     ----------
-    L0 : (m³, m³) tensor
-        Cholesky factor of the prior covariance K** of one block's cells (the same for
-        every block, the kernel being stationary).
+    kernel, theta
+        Covariance function and hyperparameters.
+    offsets : (m³, 3) tensor
+        A block's cell centres relative to its corner (the state's dtype and device).
     prior_var : float
         k(x, x).
 
     Notes
     -----
-    Only the lower block triangle of each Λ̃ is stored (:class:`LowerTiles`);
+    Only the lower block triangle of each Λ̃ is stored (:class:`~gpmap3d.storage.LowerTiles`);
     factorisations read the lower triangle only.
     The posterior of a block (``mean = L0 Λ̃⁻¹ ξ̃``, ``var = diag(L0 Λ̃⁻¹ L0ᵀ)``, O(m⁹)) is
     computed when it is first asked for after an update, not at every update: a block
     seen by k scans is then factorised once instead of k times, as OctoMap defers its
     inner-node updates.
+    Its :meth:`increments` are computed batch by batch while :meth:`fuse` consumes them
+    (bounded memory: a Q×Q increment per chunk is never formed).
     """
 
     kind = "block"
 
-    def __init__(self, L0: torch.Tensor, prior_var: float, *, page: int = 8):
-        n = L0.shape[0]
-        dtype, device = L0.dtype, L0.device
+    def __init__(self, kernel, theta, offsets: torch.Tensor, prior_var: float, *, page: int = 8):
+        n = offsets.shape[0]
+        dtype, device = offsets.dtype, offsets.device
         self.n_cells = n
         self.prior_var = float(prior_var)
-        self.L0 = L0
+        self._prior = (kernel, theta, offsets)
+        self._L0: torch.Tensor | None = None
         self.xi_w = PagedRows((n,), 256, 0.0, dtype=dtype, device=device)
         self.lam_w = LowerTiles(n, 4, page, dtype=dtype, device=device)
         # Mean and variance of the blocks whose posterior is up to date.
@@ -286,6 +265,24 @@ class BlockState:
         self.var = PagedRows((n,), 256, self.prior_var, dtype=dtype, device=device)
         self._stale = np.zeros(0, dtype=bool)
         self.jitter = 0.0  # largest jitter used to factorise a Λ̃ so far
+
+    @classmethod
+    def at_prior(cls, kernel, theta, offsets, prior_var) -> BlockState:
+        return cls(kernel, theta, offsets, prior_var)
+
+    @property
+    def L0(self) -> torch.Tensor:
+        """(m³, m³) Cholesky factor of the prior covariance K** of a block's cells (the same
+        for every block, the kernel being stationary); computed on first use."""
+        if self._L0 is None:
+            self._L0, jitter = prior_factor(*self._prior)
+            if float(jitter) > 0:
+                logger.info("prior cell covariance needed jitter %.3g", float(jitter))
+        return self._L0
+
+    @staticmethod
+    def array_shapes(n_blocks: int, n_cells: int) -> dict[str, tuple[int, ...]]:
+        return {"xi_w": (n_blocks, n_cells), "lam_w": (n_blocks, n_cells, n_cells)}
 
     def __len__(self) -> int:
         return len(self.xi_w)
@@ -307,6 +304,11 @@ class BlockState:
     def n_stale(self) -> int:
         """Blocks whose posterior waits for :meth:`refresh`."""
         return int(self._stale.sum())
+
+    def increments(self, problem, executor=None) -> Iterable[Increments]:
+        """Batches of ``(blocks, Ut, ξ̃)`` (:func:`~gpmap3d.engine.block_increments`),
+        computed as they are consumed."""
+        return engine.block_increments(problem, self.L0, executor)
 
     def add(self, rows: np.ndarray, Ut: torch.Tensor, xi_w: torch.Tensor) -> None:
         """Eqs. 17-18 in the whitened basis, for a batch of local GPs.
@@ -335,9 +337,9 @@ class BlockState:
         self._stale[uniq] = True
 
     def take(self, rows: np.ndarray) -> BlockState:
-        """A new state holding blocks ``rows`` of this one, in that order."""
         rows = np.asarray(rows, dtype=np.int64)
-        t = BlockState(self.L0, self.prior_var, page=self.lam_w.page)
+        t = BlockState(*self._prior, self.prior_var, page=self.lam_w.page)
+        t._L0 = self._L0
         t.extend(len(rows))
         for i, r in enumerate(rows):  # one m³×m³ matrix at a time: bounded memory
             t.lam_w.copy_row(i, self.lam_w, int(r))
@@ -348,10 +350,6 @@ class BlockState:
         t._stale[:] = self._stale[rows]
         t.jitter = self.jitter
         return t
-
-    def mark_stale(self, rows: np.ndarray) -> None:
-        """Have the posterior of ``rows`` recomputed on next use (after a direct write)."""
-        self._stale[np.asarray(rows, dtype=np.int64)] = True
 
     def refresh(self, rows: np.ndarray | None = None) -> int:
         """Compute the deferred posterior of the stale blocks among ``rows`` (all if None).
@@ -364,14 +362,19 @@ class BlockState:
             return 0
         # One buffer for every Λ̃: its strict upper blocks stay 0, the factorisation reads
         # only the lower triangle.
-        buf = torch.zeros((self.n_cells,) * 2, dtype=self.L0.dtype, device=self.L0.device)
+        L0 = self.L0
+        buf = torch.zeros((self.n_cells,) * 2, dtype=L0.dtype, device=L0.device)
+        used = 0.0
         for r in stale:
             lam_w = self.lam_w.full(int(r), out=buf)
             mean, var, jitter = self._posterior(lam_w, self.xi_w.row(r))
             self.mean.row(r).copy_(mean)
             self.var.row(r).copy_(var)
-            self.jitter = max(self.jitter, float(jitter))
+            used = max(used, float(jitter))
         self._stale[stale] = False
+        self.jitter = max(self.jitter, used)
+        if used > 0:
+            logger.info("block information needed jitter up to %.3g", used)
         return len(stale)
 
     def _posterior(self, lam_w, xi_w):
@@ -387,16 +390,28 @@ class BlockState:
         return mean, var, jitter[0]
 
     def mean_var(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """Fused mean and variance (R, m³) of whole blocks."""
         self.refresh(rows)
         return self.mean.gather(rows), self.var.gather(rows)
 
     def cell_mean_var(
         self, rows: np.ndarray, cols: np.ndarray
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Fused mean and variance (R,) of single cells."""
         self.refresh(rows)
         return self.mean.gather_elements(rows, cols), self.var.gather_elements(rows, cols)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """``xi_w`` (K, m³) and ``lam_w`` (K, m³, m³): the whitened information of every
+        block (``lam_w``'s strict upper blocks are 0; its lower triangle is authoritative)."""
+        rows = np.arange(len(self))
+        return {"xi_w": _host(self.xi_w.gather(rows)), "lam_w": _host(self.lam_w.gather(rows))}
+
+    def append_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
+        rows = np.arange(len(self), len(self) + len(arrays["xi_w"]))
+        self.extend(len(rows))
+        dtype, device = self.xi_w.dtype, self.xi_w.device
+        self.xi_w.set(rows, torch.as_tensor(arrays["xi_w"], dtype=dtype, device=device))
+        self.lam_w.set(rows, torch.as_tensor(arrays["lam_w"], dtype=dtype, device=device))
+        self._stale[rows] = True  # posteriors are computed on first use
 
     def information(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """The information vector ξ (R, m³) and matrix Λ (R, m³, m³) in the cell basis.
@@ -415,3 +430,21 @@ class BlockState:
             L0.transpose(-1, -2), self.xi_w.gather(rows)[..., None], upper=True
         )[..., 0]
         return xi, lam
+
+
+#: The state class of each ``GPMap(update=...)`` mode.
+STATES: dict[str, type[InformationState]] = {"cell": CellState, "block": BlockState}
+
+
+def new_state(
+    update: str,
+    kernel: Kernel,
+    theta: Mapping[str, torch.Tensor],
+    offsets: torch.Tensor,
+    prior_var: float,
+) -> InformationState:
+    """An empty state of mode ``update`` (``"cell"`` or ``"block"``).
+
+    See :meth:`InformationState.at_prior`.
+    """
+    return STATES[update].at_prior(kernel, theta, offsets, prior_var)

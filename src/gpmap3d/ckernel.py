@@ -1,106 +1,163 @@
-"""The compiled Matérn-3/2 × sparse covariance: the CPU hot path of mapping.
+"""The compiled Matérn-3/2 × sparse covariance (``_ckernel.c``) on plain float64 CPU tensors.
 
-:class:`~gpmap3d.kernels.Kernel` calls :func:`covariance` instead of its torch formula
-when :func:`fits` says so: the paper's kernel ``matern32*sparse``, float64 tensors on the
-CPU, no gradient, an x86-64 CPU with AVX2 and FMA, the extension built (``setup.py``) and
-``settings.compiled_kernel`` on. Everything else (training, GPUs, float32, other kernels)
-uses torch. The two agree to a few units in the last place (``tests/test_ckernel.py``).
+A leaf module: it imports nothing from gpmap3d but its own C extension, and reads no
+settings. :mod:`gpmap3d.kernels` decides when to use it (the kernel ``matern32*sparse``,
+float64 CPU tensors, no gradient, ``config.settings.compiled_kernel`` on and
+:func:`available`) and hands over the tensors in the layout the C code reads. They are
+checked here (dtype, device, contiguity, shapes) before their pointers go to C, so a
+wrong call raises :class:`ValueError` instead of reading stray memory. The results
+agree with the torch formula to a few units in the last place (``tests/test_ckernel.py``).
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Mapping
 
 import torch
 
-from .config import settings
-
-try:  # optional: built by setup.py where a C compiler with AVX2 and libmvec exists
+try:  # optional: built by setup.py on x86-64 Linux
     from . import _ckernel
 except ImportError:  # pragma: no cover - depends on the build machine
     _ckernel = None
 
-__all__ = ["available", "covariance", "fits"]
-
-
-@functools.cache
-def _cpu_ok() -> bool:
-    # The extension is compiled for AVX2 + FMA; torch reports AVX2 only when both exist.
-    return torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512")
+__all__ = ["available", "grid_covariance", "pair_covariance"]
 
 
 def available() -> bool:
-    """Whether the compiled kernel is built, usable on this CPU and switched on."""
-    return _ckernel is not None and settings.compiled_kernel and _cpu_ok()
+    """Whether the extension is built and this CPU has AVX2 and FMA (checked by the C code).
+
+    ``gpmap3d.config.settings.compiled_kernel`` is not consulted here; see
+    :func:`gpmap3d.kernels.covariance_backend` for the backend actually in use.
+    """
+    return _ckernel is not None and bool(_ckernel.cpu_supported())
 
 
-def fits(kernel, xa: torch.Tensor, xb, theta: Mapping[str, torch.Tensor]) -> bool:
-    """Whether :func:`covariance` can evaluate ``kernel(xa, xb, theta)``."""
-    from .kernels import Grid, Matern32, Product, Sparse
+def _check(t: torch.Tensor, name: str, shape: tuple[int | None, ...]) -> None:
+    """Raise ValueError unless ``t`` is a contiguous float64 CPU tensor of ``shape``.
 
-    if not (isinstance(kernel, Product) and available()):
-        return False
-    # One of each, by exact type: a subclass may change the formula.
-    types = [type(f) for f in kernel.factors]
-    if len(types) != 2 or set(types) != {Matern32, Sparse}:
-        return False
-    tensors = [xa, *(xb.axes if isinstance(xb, Grid) else (xb,))]
-    tensors += [theta[k] for k in ("sigma_f", "ell_m", "ell_s")]
-    return all(
-        isinstance(t, torch.Tensor)
-        and t.dtype == torch.float64
-        and t.device.type == "cpu"
-        and not t.requires_grad
-        for t in tensors
-    )
+    ``None`` in ``shape`` matches any length.
+    """
+    if not isinstance(t, torch.Tensor):
+        raise ValueError(f"ckernel: `{name}` must be a torch tensor, got {type(t).__name__}")
+    problems = []
+    if t.dtype != torch.float64:
+        problems.append(f"dtype {t.dtype} (needs torch.float64)")
+    if t.device.type != "cpu":
+        problems.append(f"device {t.device} (needs cpu)")
+    if not t.is_contiguous():
+        problems.append("non-contiguous memory")
+    if t.requires_grad:
+        problems.append("requires_grad=True (the compiled kernel has no gradient)")
+    if t.dim() != len(shape) or any(
+        n not in (None, m) for n, m in zip(shape, t.shape, strict=True)
+    ):
+        want = ", ".join("?" if n is None else str(n) for n in shape)
+        problems.append(f"shape {tuple(t.shape)} (needs ({want}))")
+    if problems:
+        raise ValueError(f"ckernel: `{name}` has " + ", ".join(problems))
 
 
-def _params(theta: Mapping[str, torch.Tensor]) -> tuple[float, float, float]:
-    a = math.sqrt(3.0) / float(theta["ell_m"])
-    return a, 1.0 / float(theta["ell_s"]), float(theta["sigma_f"]) ** 2
+def _scalars(sigma_f: float, ell_m: float, ell_s: float) -> tuple[float, float, float]:
+    """The C code's parameters √3/ℓ_m, 1/ℓ_s and σ_f² (finite; length-scales positive)."""
+    for name, v, low in (("sigma_f", sigma_f, -math.inf), ("ell_m", ell_m, 0), ("ell_s", ell_s, 0)):
+        if not (math.isfinite(v) and v > low):
+            kind = "finite" if name == "sigma_f" else "positive finite"
+            raise ValueError(f"ckernel: `{name}` must be a {kind} number, got {v!r}")
+    return math.sqrt(3.0) / ell_m, 1.0 / ell_s, sigma_f**2
 
 
-def covariance(xa: torch.Tensor, xb, theta: Mapping[str, torch.Tensor]) -> torch.Tensor:
-    """``σ_f² · Matérn32(r) · Sparse(r)`` between ``xa (..., Na, 3)`` and ``xb``.
+def _module():
+    if _ckernel is None:
+        raise RuntimeError("gpmap3d._ckernel is not built; use the torch kernels")
+    return _ckernel
+
+
+def pair_covariance(
+    a: torch.Tensor,
+    bt: torch.Tensor,
+    *,
+    sigma_f: float,
+    ell_m: float,
+    ell_s: float,
+    threads: int | None = None,
+) -> torch.Tensor:
+    """``σ_f² · Matérn32(r) · Sparse(r)`` between the rows of ``a`` and the columns of ``bt``.
 
     Parameters
     ----------
-    xa : (..., Na, 3) float64 CPU tensor
-    xb : (..., Nb, 3) float64 CPU tensor, or :class:`~gpmap3d.kernels.Grid`
-        Batch dimensions broadcast against those of ``xa``.
-    theta : mapping
-        ``sigma_f``, ``ell_m``, ``ell_s``.
+    a : (B, Na, 3) contiguous float64 CPU tensor
+        First points per batch, metres.
+    bt : (B, 3, Nb) contiguous float64 CPU tensor
+        Second points per batch, by coordinate (the transpose of (B, Nb, 3)), metres.
+    sigma_f, ell_m, ell_s : float
+        Signal standard deviation, Matérn length-scale and support radius (metres).
+    threads : int, optional
+        OpenMP threads; default ``torch.get_num_threads()``.
 
     Returns
     -------
-    (..., Na, Nb) tensor
-    """
-    from .kernels import Grid
+    (B, Na, Nb) float64 tensor
 
-    a, inv_ls, s2 = _params(theta)
-    threads = torch.get_num_threads()
-    if isinstance(xb, Grid):
-        axes = [ax.contiguous() for ax in xb.axes]
-        X = xa.contiguous()
-        out = torch.empty((*xa.shape[:-1], xb.n_points), dtype=torch.float64)
-        n_pts = X.numel() // 3
-        sizes = [len(ax) for ax in axes]
-        _ckernel.grid_cov(
-            X.data_ptr(), n_pts,
-            axes[0].data_ptr(), sizes[0], axes[1].data_ptr(), sizes[1],
-            axes[2].data_ptr(), sizes[2],
-            a, inv_ls, s2, out.data_ptr(), threads,
-        )  # fmt: skip
-        return out
-    batch = torch.broadcast_shapes(xa.shape[:-2], xb.shape[:-2])
-    A = xa.expand(*batch, *xa.shape[-2:]).contiguous()
-    Bt = xb.expand(*batch, *xb.shape[-2:]).transpose(-1, -2).contiguous()  # (..., 3, Nb)
-    na, nb = A.shape[-2], Bt.shape[-1]
-    out = torch.empty((*batch, na, nb), dtype=torch.float64)
-    _ckernel.pair_cov(
-        A.data_ptr(), math.prod(batch), na, Bt.data_ptr(), nb,
-        a, inv_ls, s2, out.data_ptr(), threads,
+    Raises
+    ------
+    ValueError
+        For a tensor of another dtype, device, layout or shape, a length-scale that is
+        not positive or a parameter that is not finite.
+    RuntimeError
+        Where the extension is not built or the CPU lacks AVX2/FMA.
+    """
+    _check(a, "a", (None, None, 3))
+    nb, na = a.shape[0], a.shape[1]
+    _check(bt, "bt", (nb, 3, None))
+    scalars = _scalars(sigma_f, ell_m, ell_s)
+    out = torch.empty((nb, na, bt.shape[2]), dtype=torch.float64)
+    _module().pair_cov(
+        a.data_ptr(), nb, na, bt.data_ptr(), bt.shape[2], *scalars, out.data_ptr(),
+        threads or torch.get_num_threads(),
+    )  # fmt: skip
+    return out
+
+
+def grid_covariance(
+    x: torch.Tensor,
+    axes: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    *,
+    sigma_f: float,
+    ell_m: float,
+    ell_s: float,
+    threads: int | None = None,
+) -> torch.Tensor:
+    """``σ_f² · Matérn32(r) · Sparse(r)`` between the points ``x`` and a regular grid.
+
+    Parameters
+    ----------
+    x : (N, 3) contiguous float64 CPU tensor
+        Points, metres.
+    axes : three (m_x,), (m_y,), (m_z,) contiguous float64 CPU tensors
+        Grid axes, metres; the grid points are ``(ax[i], ay[j], az[k])``, ``k`` fastest.
+    sigma_f, ell_m, ell_s, threads
+        As in :func:`pair_covariance`.
+
+    Returns
+    -------
+    (N, m_x·m_y·m_z) float64 tensor
+
+    Raises
+    ------
+    ValueError, RuntimeError
+        As in :func:`pair_covariance`.
+    """
+    _check(x, "x", (None, 3))
+    if len(axes) != 3:
+        raise ValueError(f"ckernel: a grid needs three axes, got {len(axes)}")
+    for name, ax in zip("xyz", axes, strict=True):
+        _check(ax, f"axes[{name}]", (None,))
+    scalars = _scalars(sigma_f, ell_m, ell_s)
+    sizes = [len(ax) for ax in axes]
+    out = torch.empty((x.shape[0], math.prod(sizes)), dtype=torch.float64)
+    _module().grid_cov(
+        x.data_ptr(), x.shape[0],
+        axes[0].data_ptr(), sizes[0], axes[1].data_ptr(), sizes[1], axes[2].data_ptr(), sizes[2],
+        *scalars, out.data_ptr(), threads or torch.get_num_threads(),
     )  # fmt: skip
     return out

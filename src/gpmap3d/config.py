@@ -51,7 +51,9 @@ class Settings:
         Seconds to wait for a Dask scheduler given by address before giving up.
     compiled_kernel : bool
         Evaluate the ``matern32*sparse`` covariance on the CPU with the compiled kernel
-        (:mod:`gpmap3d.ckernel`) where it is built; False forces the torch formula.
+        (:mod:`gpmap3d.ckernel`) where it is built and the CPU has AVX2 and FMA; False
+        forces the torch formula. Read by :mod:`gpmap3d.kernels` at every kernel call
+        (:func:`gpmap3d.kernels.covariance_backend` says which one runs).
     """
 
     jitter_start: float = 1e-12

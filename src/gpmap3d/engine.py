@@ -1,8 +1,11 @@
 """Predict every block a scan touches, batched over its chunks (the hot path).
 
-The map code calls these with the scan's training points, its :class:`~gpmap3d.blocks.Chunks`
-and the block origins; they return the BCM increments per block. They are pure
-functions of their arguments, so they can run anywhere (a worker, a GPU).
+A :class:`ScanProblem` holds the scan's training points, its
+:class:`~gpmap3d.blocks.Chunks` and the block origins; :func:`cell_increments` and
+:func:`block_increments` (called by the BCM state that needs them,
+:meth:`gpmap3d.bcm.InformationState.increments`) turn it into BCM increments per
+block. The batches are pure functions of their arguments, so they can run anywhere (a
+Dask worker through :mod:`gpmap3d.distributed`, a GPU).
 
 Coordinates are shifted to each chunk's block origin before any kernel is evaluated:
 the test cells are then the same ``offsets (m³, 3)`` for every block, so ``K**`` and
@@ -20,7 +23,8 @@ import numpy as np
 import torch
 
 from . import localgp
-from .blocks import Chunks
+from .blocks import BlockGrid, Chunks, decode
+from .distributed import run_in_order
 from .kernels import Grid, Kernel
 
 __all__ = ["ScanProblem", "block_increments", "cell_increments"]
@@ -59,6 +63,26 @@ class ScanProblem:
     jitter: float = 0.0
     #: For a :meth:`subset`: the index of each of its blocks in the full problem.
     block_ids: np.ndarray | None = None
+
+    @classmethod
+    def of_scan(
+        cls,
+        X: np.ndarray,
+        y: np.ndarray,
+        chunks: Chunks,
+        grid: BlockGrid,
+        offsets: torch.Tensor,
+        kernel: Kernel,
+        theta: Mapping[str, torch.Tensor],
+    ) -> ScanProblem:
+        """The problem of a scan's training points ``X (N, 3)``, ``y (N,)`` and its chunks,
+        as tensors of the dtype and on the device of ``offsets``."""
+
+        def tensor(a: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(a, dtype=offsets.dtype, device=offsets.device)
+
+        origins = grid.block_origins(decode(chunks.block_codes))
+        return cls(tensor(X), tensor(y), chunks, tensor(origins), offsets, kernel, theta)
 
     def block_index(self, chunk_idx: np.ndarray) -> np.ndarray:
         """Index in the full problem's ``chunks.block_codes`` of each chunk's block."""
@@ -146,30 +170,20 @@ def _run_batches(p: ScanProblem, nbytes, fn, *args, executor=None) -> Iterator:
 
     Locally, one batch at a time (bounded memory). With a Dask client, the batches go
     to tasks that hold only their own chunks' data (:meth:`ScanProblem.subset`, which
-    gathers the same values); results are consumed in submission order, so the fusion
-    sums in the same order as a local run.
+    gathers the same values), through :func:`~gpmap3d.distributed.run_in_order`.
     """
     plan = list(localgp.batch_plan(p.chunks.sizes, nbytes))
     if executor is None:
         for idx in plan:
             yield fn(p, idx, *args)
         return
-    # A few tasks per worker thread, each a run of consecutive batches: one task per
-    # batch (~10 ms of work) would spend more time in scheduling than in computing.
-    threads = max(1, sum(executor.nthreads().values()))
-    n_tasks = max(1, min(len(plan), 4 * threads))
-    groups = np.array_split(np.arange(len(plan)), n_tasks)
-    futures = [
-        executor.submit(_run_group, fn, [p.subset(plan[i]) for i in g], args, pure=False)
-        for g in groups
-    ]
-    for fut in futures:
-        yield from fut.result()
+    subs = [p.subset(idx) for idx in plan]
+    yield from run_in_order(executor, _whole, subs, (fn, *args))
 
 
-def _run_group(fn, subs: list[ScanProblem], args: tuple) -> list:
-    """One distributed task: ``fn`` on several batches, in order."""
-    return [fn(sub, np.arange(sub.chunks.n_chunks), *args) for sub in subs]
+def _whole(sub: ScanProblem, fn, *args):
+    """``fn`` on every chunk of a sub-problem (what one distributed batch runs)."""
+    return fn(sub, np.arange(sub.chunks.n_chunks), *args)
 
 
 def cell_increments(p: ScanProblem, executor=None) -> tuple[torch.Tensor, torch.Tensor]:

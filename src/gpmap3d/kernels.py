@@ -14,21 +14,31 @@ Hyperparameter names (Kim & Kim 2014, Sec. 4.3):
 ``noise_std``  observation noise standard deviation, metres (the likelihood's, not the kernel's)
 
 Products are written ``Matern32() * Sparse()`` or as the spec string ``"matern32*sparse"``.
+
+A kernel structure may have a fused compiled implementation (:data:`FUSED`, keyed by
+:func:`structure`): ``matern32*sparse`` on float64 CPU tensors without gradient is
+evaluated by :mod:`gpmap3d.ckernel` where it is built and ``settings.compiled_kernel``
+is on; everything else uses the torch formulas below, which give the same numbers.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import torch
 
 from . import ckernel
 from ._validation import check_positive
+from .config import settings
 from .exceptions import InputError
+from .hyperparameters import HYPERPARAMETER_NAMES, Hyperparameters
 
 __all__ = [
+    "FUSED",
+    "HYPERPARAMETER_NAMES",
+    "Fused",
     "Grid",
     "Hyperparameters",
     "Kernel",
@@ -38,65 +48,13 @@ __all__ = [
     "Sparse",
     "SquaredExponential",
     "ThinPlate",
+    "covariance_backend",
     "distances",
+    "fused_covariance",
     "grid_distances",
     "make_kernel",
+    "structure",
 ]
-
-HYPERPARAMETER_NAMES = ("sigma_f", "ell_m", "ell_s", "noise_std")
-
-
-@dataclasses.dataclass(frozen=True)
-class Hyperparameters:
-    """The four hyperparameters shared by all local GPs of a map.
-
-    The defaults are the values trained on the Stanford Bunny in Kim & Kim (2014), Sec. 7.2.
-
-    Attributes
-    ----------
-    sigma_f : float
-        Signal standard deviation (metres of signed distance).
-    ell_m : float
-        Matérn / squared-exponential length-scale, metres.
-    ell_s : float
-        Support radius of the compact kernel, metres.
-    noise_std : float
-        Observation noise standard deviation, metres.
-    """
-
-    sigma_f: float = 0.1078
-    ell_m: float = 0.05894
-    ell_s: float = 0.06704
-    noise_std: float = 2.616e-4
-
-    def __post_init__(self) -> None:
-        for name in HYPERPARAMETER_NAMES:
-            object.__setattr__(self, name, check_positive(getattr(self, name), name))
-
-    @classmethod
-    def from_any(cls, value: Hyperparameters | Mapping[str, float] | None) -> Hyperparameters:
-        """Build from a mapping with (some of) the four names, or return ``value`` itself."""
-        if value is None:
-            return cls()
-        if isinstance(value, Hyperparameters):
-            return value
-        if not isinstance(value, Mapping):
-            raise InputError(f"`hyperparameters` must be a dict, got {type(value).__name__}")
-        unknown = set(value) - set(HYPERPARAMETER_NAMES)
-        if unknown:
-            raise InputError(
-                f"unknown hyperparameters {sorted(unknown)}; valid names are "
-                f"{list(HYPERPARAMETER_NAMES)}"
-            )
-        return cls(**{k: float(v) for k, v in value.items()})
-
-    def to_dict(self) -> dict[str, float]:
-        """Return the values as a plain dict."""
-        return dataclasses.asdict(self)
-
-    def tensors(self, dtype: torch.dtype, device: torch.device | str) -> dict[str, torch.Tensor]:
-        """Return the values as scalar tensors, the form kernels take."""
-        return {k: torch.tensor(v, dtype=dtype, device=device) for k, v in self.to_dict().items()}
 
 
 def distances(xa: torch.Tensor, xb: torch.Tensor) -> torch.Tensor:
@@ -193,8 +151,9 @@ class Kernel:
         needs_grad = torch.is_grad_enabled() and any(
             isinstance(v, torch.Tensor) and v.requires_grad for v in (*tensors, *theta.values())
         )
-        if not needs_grad and ckernel.fits(self, xa, xb, theta):
-            return ckernel.covariance(xa, xb, theta)
+        fused = None if needs_grad else fused_covariance(self, xa, xb, theta)
+        if fused is not None:
+            return fused(xa, xb, theta)
         r = grid_distances(xa, xb) if isinstance(xb, Grid) else distances(xa, xb)
         if needs_grad:
             return theta["sigma_f"] ** 2 * self.correlation(r, theta)
@@ -395,6 +354,99 @@ def thin_plate_radius(kernel: Kernel, theta: Mapping[str, float]) -> float | Non
         if isinstance(f, ThinPlate):
             return f.radius if f.radius is not None else float(theta["ell_s"])
     return None
+
+
+Covariance = Callable[
+    [torch.Tensor, "torch.Tensor | Grid", Mapping[str, torch.Tensor]], torch.Tensor
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Fused:
+    """A fused implementation of one kernel structure, for one dtype on one device type.
+
+    Attributes
+    ----------
+    dtype : torch.dtype
+    device_type : str
+        ``"cpu"`` or ``"cuda"``: what every tensor (points, grid axes, hyperparameters)
+        must be for the implementation to apply.
+    enabled : callable
+        ``enabled() -> bool``: built, usable on this machine and switched on, now.
+    covariance : callable
+        ``covariance(xa, xb, theta)`` with the arguments of :meth:`Kernel.__call__`.
+    """
+
+    dtype: torch.dtype
+    device_type: str
+    enabled: Callable[[], bool]
+    covariance: Covariance
+
+
+def structure(kernel: Kernel) -> tuple[type[Kernel], ...]:
+    """The exact types of the factors of ``kernel``, in a fixed order: the :data:`FUSED` key.
+
+    Exact types, not ``isinstance``: a subclass may change the formula.
+    """
+    factors = kernel.factors if isinstance(kernel, Product) else (kernel,)
+    return tuple(sorted((type(f) for f in factors), key=lambda t: (t.__module__, t.__qualname__)))
+
+
+def _compiled_enabled() -> bool:
+    return settings.compiled_kernel and ckernel.available()
+
+
+def _compiled_matern32_sparse(xa, xb, theta) -> torch.Tensor:
+    """``matern32*sparse`` by :mod:`gpmap3d.ckernel`, in the layouts its C code reads."""
+    params = {k: float(theta[k]) for k in ("sigma_f", "ell_m", "ell_s")}
+    if isinstance(xb, Grid):
+        x = xa.reshape(-1, 3).contiguous()
+        out = ckernel.grid_covariance(x, tuple(ax.contiguous() for ax in xb.axes), **params)
+        return out.reshape(*xa.shape[:-1], xb.n_points)
+    batch = torch.broadcast_shapes(xa.shape[:-2], xb.shape[:-2])
+    nb = math.prod(batch)
+    a = xa.expand(*batch, *xa.shape[-2:]).reshape(nb, *xa.shape[-2:]).contiguous()
+    bt = xb.expand(*batch, *xb.shape[-2:]).reshape(nb, *xb.shape[-2:]).transpose(1, 2)
+    out = ckernel.pair_covariance(a, bt.contiguous(), **params)  # bt: (nb, 3, Nb)
+    return out.reshape(*batch, xa.shape[-2], xb.shape[-2])
+
+
+#: Fused implementations by kernel :func:`structure`; :func:`fused_covariance` picks one.
+FUSED: dict[tuple[type[Kernel], ...], Fused] = {
+    structure(Matern32() * Sparse()): Fused(
+        torch.float64, "cpu", _compiled_enabled, _compiled_matern32_sparse
+    ),
+}
+
+
+def fused_covariance(
+    kernel: Kernel, xa: torch.Tensor, xb: torch.Tensor | Grid, theta: Mapping[str, torch.Tensor]
+) -> Covariance | None:
+    """The fused implementation that can evaluate ``kernel(xa, xb, theta)``, or None.
+
+    One applies when :data:`FUSED` has the kernel's :func:`structure`, it is enabled, and
+    the points, grid axes and the hyperparameters the kernel reads are tensors of its
+    dtype on its device type that do not require gradients.
+    """
+    impl = FUSED.get(structure(kernel))
+    if impl is None or not impl.enabled():
+        return None
+    tensors = [xa, *(xb.axes if isinstance(xb, Grid) else (xb,))]
+    tensors += [theta.get(k) for k in ("sigma_f", *kernel.uses)]
+    fits = all(
+        isinstance(t, torch.Tensor)
+        and t.dtype == impl.dtype
+        and t.device.type == impl.device_type
+        and not t.requires_grad
+        for t in tensors
+    )
+    return impl.covariance if fits else None
+
+
+def covariance_backend() -> str:
+    """``"compiled"`` or ``"torch"``: what evaluates ``matern32*sparse`` on float64 CPU tensors
+    without gradient (the mapping hot path) with the current settings on this machine."""
+    return "compiled" if _compiled_enabled() else "torch"
 
 
 def make_kernel(spec: str | Kernel) -> Kernel:

@@ -29,6 +29,7 @@ __all__ = [
     "fit",
     "log_marginal_likelihood",
     "predict",
+    "predict_covariance",
     "prior_factor",
     "whitened_information",
 ]
@@ -180,27 +181,8 @@ def _cross(gps: LocalGPs, Xq: torch.Tensor | Grid) -> torch.Tensor:
     return Ks.mul_(pad) if not Ks.requires_grad else Ks * pad
 
 
-def predict(
-    gps: LocalGPs, Xq: torch.Tensor | Grid, *, full_cov: bool = False
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Posterior mean and variance (independent) or covariance (dependent prediction).
-
-    Parameters
-    ----------
-    gps : LocalGPs
-        Fitted with ``factorize=True``.
-    Xq : (Q, 3) or (B, Q, 3) tensor, or Grid
-        Test inputs, shared by all GPs or one set per GP.
-    full_cov : bool
-        Return the full (B, Q, Q) covariance (Kim & Kim's *dependent* prediction,
-        Eq. 7) instead of the (B, Q) variances (Eq. 9).
-
-    Returns
-    -------
-    mean : (B, Q) tensor
-    var : (B, Q) tensor, or cov : (B, Q, Q) tensor
-        Variances are clamped to ``[variance_floor * k0, k0]``.
-    """
+def _mean_and_solve(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch.Tensor]:
+    """Posterior mean (B, Q) and ``V = L⁻¹ K*`` (B, n, Q) (Alg. 2.1, lines 4-5)."""
     Ks = _cross(gps, Xq)  # (B, n, Q)
     # Alg. 2.1 line 4 -> mean = K*^T alpha
     # (B, 1, n) @ (B, n, Q): 6x faster than the same product as an einsum, which
@@ -208,19 +190,61 @@ def predict(
     mean = torch.bmm(gps.alpha[:, None, :], Ks)[:, 0]
     # Alg. 2.1 line 5 -> v = L \ K*
     V = torch.linalg.solve_triangular(gps.L, Ks, upper=False)  # (B, n, Q)
+    return mean, V
+
+
+def predict(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch.Tensor]:
+    """Posterior mean and variance of each GP (Kim & Kim's *independent* prediction, Eq. 9).
+
+    Parameters
+    ----------
+    gps : LocalGPs
+        Fitted with ``factorize=True``.
+    Xq : (Q, 3) or (B, Q, 3) tensor, or Grid
+        Test inputs, shared by all GPs or one set per GP.
+
+    Returns
+    -------
+    mean : (B, Q) tensor
+    var : (B, Q) tensor
+        Clamped to ``[variance_floor * k0, k0]``.
+
+    See Also
+    --------
+    predict_covariance : the full (B, Q, Q) posterior covariance.
+    """
+    mean, V = _mean_and_solve(gps, Xq)
     k0 = gps.kernel.variance(gps.theta)
-    floor = settings.variance_floor * k0
-    if full_cov:
-        Xqb = _batched(Xq.points if isinstance(Xq, Grid) else Xq)
-        Kss = gps.kernel(Xqb, Xqb, gps.theta)
-        cov = Kss - V.transpose(-1, -2) @ V
-        d = torch.diagonal(cov, dim1=-2, dim2=-1)
-        return mean, cov + torch.diag_embed(d.clamp(floor, k0) - d)
     # Alg. 2.1 line 6 -> var = k** - v^T v, clamped against round-off
     # vector_norm is 3x faster than (V * V).sum(1) but has no gradient at 0.
     vv = (V * V).sum(1) if V.requires_grad else torch.linalg.vector_norm(V, dim=1).square_()
-    var = (k0 - vv).clamp(floor, k0)
+    var = (k0 - vv).clamp(settings.variance_floor * k0, k0)
     return mean, var
+
+
+def predict_covariance(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch.Tensor]:
+    """Posterior mean and full covariance of each GP (*dependent* prediction, Eq. 7).
+
+    Parameters
+    ----------
+    gps : LocalGPs
+        Fitted with ``factorize=True``.
+    Xq : (Q, 3) or (B, Q, 3) tensor, or Grid
+        Test inputs, shared by all GPs or one set per GP.
+
+    Returns
+    -------
+    mean : (B, Q) tensor
+    cov : (B, Q, Q) tensor
+        ``K** − vᵀv``; its diagonal is clamped as the variances of :func:`predict`.
+    """
+    mean, V = _mean_and_solve(gps, Xq)
+    k0 = gps.kernel.variance(gps.theta)
+    Xqb = _batched(Xq.points if isinstance(Xq, Grid) else Xq)
+    Kss = gps.kernel(Xqb, Xqb, gps.theta)
+    cov = Kss - V.transpose(-1, -2) @ V
+    d = torch.diagonal(cov, dim1=-2, dim2=-1)
+    return mean, cov + torch.diag_embed(d.clamp(settings.variance_floor * k0, k0) - d)
 
 
 def log_marginal_likelihood(gps: LocalGPs) -> torch.Tensor:

@@ -16,13 +16,20 @@ from pathlib import Path
 import numpy as np
 
 from ..exceptions import FileFormatError, InputError
-from ..io import write_json
 from ..io._atomic import atomic_write
 from ..shape.clustering import cluster_scores, spectral_clustering
 from ..shape.curvature import principal_curvatures
 from ..shape.distance import pairwise_distances
+from .report import Report
 
-__all__ = ["ClusterConfig", "cluster_meshes", "object_mesh", "read_labels"]
+__all__ = [
+    "ClusterConfig",
+    "benchmark_meshes",
+    "cluster_meshes",
+    "labels_for",
+    "object_mesh",
+    "read_labels",
+]
 
 
 @dataclasses.dataclass
@@ -67,8 +74,62 @@ def object_mesh(path: str | Path, *, as_mesh: bool, cfg: ClusterConfig):
         return read_mesh(path)
     obj = load_object(path, n_points=cfg.n_points, seed=cfg.seed)
     g = GPIS(num_inducing=min(cfg.num_inducing, len(obj.points)), seed=cfg.seed).fit(obj.points)
-    v, f, _ = g.mesh()
+    # The whole surface (curvatures need no holes): variance_threshold=None, not the
+    # default "auto", which cuts 331 of the teddy's 46,328 faces at 1,500 points.
+    v, f, _ = g.mesh(variance_threshold=None)
     return v, f
+
+
+def benchmark_meshes(
+    n_per_class: int,
+    cfg: ClusterConfig,
+    *,
+    noise_pct: float = 0.5,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[list[str], list[str], list[tuple[np.ndarray, np.ndarray]]]:
+    """GPIS meshes of the generated benchmark (:func:`gpmap3d.datasets.shapes.benchmark_objects`).
+
+    Each object's surface is sampled at ``cfg.n_points`` points, given isotropic Gaussian
+    noise and reconstructed by a GPIS with ``cfg.num_inducing`` inducing variables.
+
+    Parameters
+    ----------
+    n_per_class : int
+        Objects per class (boxes, cylinders, ellipsoids): 3 × ``n_per_class`` in all.
+    cfg : ClusterConfig
+        ``n_points``, ``num_inducing`` and ``seed`` (shapes, samples, noise and GPIS).
+    noise_pct : float
+        Noise standard deviation, % of each object's bounding-box diagonal.
+    progress : callable, optional
+        Called with a short message before each object.
+
+    Returns
+    -------
+    names : list of str
+    labels : list of str
+        The class of each object.
+    meshes : list of ((V, 3) ndarray, (F, 3) ndarray)
+        Vertices and faces, in the object's units.
+    """
+    import trimesh
+
+    from ..datasets.shapes import benchmark_objects
+    from ..gpis import GPIS
+    from ..gpis.objects import add_noise
+
+    say = progress or (lambda m: None)
+    names, labels, meshes = [], [], []
+    for name, cls, mesh in benchmark_objects(n_per_class, seed=cfg.seed):
+        say(f"GPIS of {name}")
+        pts, _ = trimesh.sample.sample_surface(mesh, cfg.n_points, seed=cfg.seed)
+        std = noise_pct / 100 * float(np.linalg.norm(mesh.extents))
+        pts = add_noise(pts, std, cfg.seed)
+        g = GPIS(num_inducing=cfg.num_inducing, seed=cfg.seed).fit(pts)
+        v, f, _ = g.mesh(variance_threshold=None)  # the whole surface, as object_mesh
+        names.append(name)
+        labels.append(cls)
+        meshes.append((v, f))
+    return names, labels, meshes
 
 
 def cluster_meshes(
@@ -110,8 +171,7 @@ def cluster_meshes(
         say("figures")
         result["figures"] = _figures(out, names, res, D, labels)
     result["seconds"] = time.perf_counter() - t0
-    write_json(out / "clusters.json", result)
-    _report(out / "report.md", result)
+    _report(result).write(out, result, results_name="clusters.json")
     return result
 
 
@@ -152,37 +212,34 @@ def _figures(out: Path, names, res, D, labels) -> dict:
     return {"affinity": "fig_affinity.png", "embedding": "fig_embedding.png"}
 
 
-def _report(path: Path, r: dict) -> None:
-    L = [
-        "# Object clustering",
-        "",
+def _report(r: dict) -> Report:
+    """The clustering report (``report.md``), from the results ``r`` alone."""
+    rep = Report("Object clustering")
+    rep.paragraph(
         f"{len(r['files'])} objects, {r['n_clusters']} clusters (spectral clustering, "
-        "Ng-Jordan-Weiss, on MMD distances between principal-curvature features).",
-        "",
-    ]
+        "Ng-Jordan-Weiss, on MMD distances between principal-curvature features)."
+    )
     if "scores" in r:
         s = r["scores"]
-        L += [
-            f"Against the labels: ARI {s['ari']:.3f}, NMI {s['nmi']:.3f}, "
-            f"purity {s['purity']:.3f}.",
-            "",
-        ]
-    L += ["| object | label | cluster |", "|---|---|---|"]
-    for n in r["files"]:
-        L.append(f"| {n} | {r.get('labels', {}).get(n, '–')} | {r['assignments'][n]} |")
-    L += [
-        "",
-        "Distances d_ij:",
-        "",
-        "| | " + " | ".join(r["files"]) + " |",
-        "|---" * (len(r["files"]) + 1) + "|",
-    ]
-    for n, row in zip(r["files"], r["distances"], strict=True):
-        L.append(f"| {n} | " + " | ".join(f"{v:.3g}" for v in row) + " |")
+        rep.paragraph(
+            f"Against the labels: ARI {s['ari']:.3f}, NMI {s['nmi']:.3f}, purity {s['purity']:.3f}."
+        )
+    labels = r.get("labels", {})
+    rep.table(
+        ["object", "label", "cluster"],
+        [[n, labels.get(n, "–"), r["assignments"][n]] for n in r["files"]],
+    )
+    rep.paragraph("Distances d_ij:")
+    rep.table(
+        ["", *r["files"]],
+        [
+            [n, *(f"{v:.3g}" for v in row)]
+            for n, row in zip(r["files"], r["distances"], strict=True)
+        ],
+    )
     if "figures" in r:
-        L += ["", "![affinity](fig_affinity.png)", "", "![embedding](fig_embedding.png)"]
-    with atomic_write(path) as tmp:
-        tmp.write_text("\n".join(L) + "\n", encoding="utf-8")
+        rep.figures(r["figures"])
+    return rep
 
 
 def labels_for(files: Sequence[str], table: dict[str, str]) -> list[str]:

@@ -1,8 +1,9 @@
 """The thesis's comparisons as commands: ``gpmap3d reconstruct`` and ``gpmap3d study``.
 
 ``reconstruct`` fits one GPIS and writes its mesh (PLY with a variance property), a
-PNG of the mesh coloured by variance, the grid (mean, variance, occupancy) as NPZ and
-a JSON summary with the distances to the reference mesh when there is one.
+PNG of the mesh coloured by variance, the grid (mean, positive inside; variance;
+occupancy p(inside)) as NPZ and a JSON summary with the distances to the reference
+mesh when there is one and the fitted hyperparameters in the object's units.
 
 ``study`` answers the research questions of Gandler (2017), Sec. 1.2, on one object:
 kernels (SE, Matérn 5/2, thin-plate), sparse vs full GP, the number of inducing
@@ -27,6 +28,7 @@ from ..gpis.objects import ObjectData, add_noise, remove_side
 from ..io import write_json, write_mesh_ply
 from ..io._atomic import atomic_write
 from ..types import Mesh
+from .report import Report, fmt, machine_sentence
 
 __all__ = ["StudyConfig", "evaluate", "run_study", "write_reconstruction"]
 
@@ -144,7 +146,11 @@ def _fit(obj_points, normals, cfg: StudyConfig, **kw) -> tuple[GPIS, Mesh, float
     kw["num_inducing"] = min(kw["num_inducing"], len(obj_points))  # small or cut clouds
     g = GPIS(seed=cfg.seed, **kw)
     g.fit(obj_points, normals=normals)
-    mesh = g.mesh()
+    # The study scores the whole surface, the unobserved side of the incomplete cloud
+    # included, so no cell is masked by its variance. (On the duck the default "auto"
+    # threshold masks nothing either: the largest variance of a mesh cell is 0.78 of it
+    # with 2% noise, 0.34 with 30% of the cloud removed.)
+    mesh = g.mesh(variance_threshold=None)
     return g, mesh, time.perf_counter() - t0
 
 
@@ -252,8 +258,7 @@ def run_study(
     if cfg.pictures:
         say("figures")
         results["figures"] = _figures(out, obj, rows, meshes, incomplete)
-    write_json(out / "study.json", results)
-    _write_markdown(out / "study.md", results)
+    _report(results).write(out, results, results_name="study.json", report_name="study.md")
     return results
 
 
@@ -319,77 +324,69 @@ def _figures(out: Path, obj: ObjectData, rows: dict, meshes: dict, incomplete: d
     return figs
 
 
-def _write_markdown(path: Path, r: dict) -> None:
-    def f(x, nd=2):
-        return "–" if x is None else f"{x:.{nd}f}"
+_COLUMNS = [
+    "Chamfer-L1 %",
+    "accuracy %",
+    "completeness %",
+    "F@1%",
+    "F@2%",
+    "mean vertex var",
+    "fit+mesh s",
+]
 
-    head = (
-        "| Chamfer-L1 % | accuracy % | completeness % | F@1% | F@2% | mean vertex var | "
-        "fit+mesh s |"
-    )
-    sep = "|---|---|---|---|---|---|---|"
 
-    def cells(x):
-        return (
-            f"{f(x['chamfer_pct'])} | {f(x['accuracy_pct'])} | {f(x['completeness_pct'])} | "
-            f"{f(x['fscore_1pct'], 3)} | {f(x['fscore_2pct'], 3)} | "
-            f"{x['mean_vertex_variance']:.3g} | {f(x['seconds'], 1)} |"
-        )
+def _cells(x: dict) -> list[str]:
+    """The surface scores and time of one fit, as table cells."""
+    pct = [fmt(x[k], ".2f") for k in ("chamfer_pct", "accuracy_pct", "completeness_pct")]
+    return [
+        *pct,
+        fmt(x["fscore_1pct"]),
+        fmt(x["fscore_2pct"]),
+        fmt(x["mean_vertex_variance"], ".3g"),
+        fmt(x["seconds"], ".1f"),
+    ]
 
-    m = r["machine"]
-    normals_src = "from the mesh" if r["config"]["use_normals"] else "estimated from the cloud"
-    L = [
-        f"# GPIS study: {r['object']}",
-        "",
-        f"{r['points']} points sampled from the mesh (seed {r['config']['seed']}); bounding-box "
+
+def _report(r: dict) -> Report:
+    """The study's report (``study.md``), from the results ``r`` alone."""
+    c, inc = r["config"], r["incomplete"]
+    normals_src = "from the mesh" if c["use_normals"] else "estimated from the cloud"
+    rep = Report(f"GPIS study: {r['object']}")
+    rep.paragraph(
+        f"{r['points']} points sampled from the mesh (seed {c['seed']}); bounding-box "
         f"diagonal {r['diagonal']:.4g}. Distances as % of the diagonal; F-scores at 1% and 2% "
         f"of it. Normals {normals_src}. "
-        f"Machine: {m['nproc']} cores, {m['cpu']}. Whole study: {r['seconds']:.0f} s.",
-        "",
-    ]
-    L += [
-        f"## Kernels (SGPR, {r['config']['base_inducing']} inducing)",
-        "",
-        "| kernel " + head,
-        "|---" + sep,
-    ]
-    L += [f"| {x['kernel']} | " + cells(x) for x in r["kernels"]]
-    L += [
-        "",
-        f"## Sparse vs full GP ({r['config']['base_kernel']}; both on the same seeded subset "
-        f"of {r['sparse_vs_full'][0]['points']} points)",
-        "",
-        "| model " + head,
-        "|---" + sep,
-    ]
-    L += [
-        f"| {x['model']}{'' if x['inducing'] is None else ' (' + str(x['inducing']) + ')'} | "
-        + cells(x)
-        for x in r["sparse_vs_full"]
-    ]
-    L += ["", "## Number of inducing variables", "", "| inducing " + head, "|---" + sep]
-    L += [f"| {x['inducing']} | " + cells(x) for x in r["inducing"]]
-    L += [
-        "",
-        "## Robustness to noise (Gaussian, per axis)",
-        "",
-        "| noise % of diagonal " + head,
-        "|---" + sep,
-    ]
-    L += [f"| {x['noise_pct']:g} | " + cells(x) for x in r["noise"]]
-    inc = r["incomplete"]
-    L += [
-        "",
-        "## Robustness to incompleteness",
-        "",
+        + machine_sentence(r["machine"], r["seconds"], what="Whole study")
+    )
+    rep.section(f"Kernels (SGPR, {c['base_inducing']} inducing)")
+    rep.table(["kernel", *_COLUMNS], [[x["kernel"], *_cells(x)] for x in r["kernels"]])
+    rep.section(
+        f"Sparse vs full GP ({c['base_kernel']}; both on the same seeded subset "
+        f"of {r['sparse_vs_full'][0]['points']} points)"
+    )
+    rep.table(
+        ["model", *_COLUMNS],
+        [
+            [x["model"] + ("" if x["inducing"] is None else f" ({x['inducing']})"), *_cells(x)]
+            for x in r["sparse_vs_full"]
+        ],
+    )
+    rep.section("Number of inducing variables")
+    rep.table(["inducing", *_COLUMNS], [[x["inducing"], *_cells(x)] for x in r["inducing"]])
+    rep.section("Robustness to noise (Gaussian, per axis)")
+    rep.table(
+        ["noise % of diagonal", *_COLUMNS],
+        [[f"{x['noise_pct']:g}", *_cells(x)] for x in r["noise"]],
+    )
+    rep.section("Robustness to incompleteness")
+    rep.paragraph(
         f"The {inc['removed_fraction']:.0%} of the points with the largest {inc['axis']} "
-        f"were removed. Chamfer-L1 {f(inc['chamfer_pct'])}%, accuracy "
-        f"{f(inc['accuracy_pct'])}%, completeness {f(inc['completeness_pct'])}% of the "
-        f"diagonal. Median vertex variance on the removed side "
+        f"were removed. Chamfer-L1 {fmt(inc['chamfer_pct'], '.2f')}%, accuracy "
+        f"{fmt(inc['accuracy_pct'], '.2f')}%, completeness {fmt(inc['completeness_pct'], '.2f')}% "
+        f"of the diagonal. Median vertex variance on the removed side "
         f"{inc['variance_removed_side']:.3g} vs {inc['variance_observed_side']:.3g} on the "
-        f"observed side ({inc['variance_ratio']:.1f}×).",
-    ]
+        f"observed side ({inc['variance_ratio']:.1f}×)."
+    )
     if "figures" in r:
-        L += ["", "## Figures", ""] + [f"![{k}]({v})" for k, v in r["figures"].items()]
-    with atomic_write(path) as tmp:
-        tmp.write_text("\n".join(L) + "\n", encoding="utf-8")
+        rep.figures(r["figures"])
+    return rep

@@ -14,6 +14,8 @@ Protocol (documented choices, as the data set prescribes none for held-out scori
 - the PLSC is the default, and also calibrated (α, β by maximum likelihood) on labels
   drawn the same way from the *mapped* scans, never the held-out ones;
 - the same GP map is also built on a local Dask cluster of 2 worker processes.
+
+Every number goes to ``results.json``; ``report.md`` holds the tables and the figures.
 """
 
 from __future__ import annotations
@@ -29,20 +31,51 @@ from .. import evaluation as ev
 from .._machine import describe
 from ..baselines import OctoMapBaseline
 from ..datasets.la3dm import heldout_labels, load_la3dm, within_range
+from ..exceptions import InputError
 from ..gpmap import GPMap
-from ..io import write_json
+from .report import Report
 
 __all__ = ["LA3DMConfig", "run_la3dm"]
 
 
 @dataclasses.dataclass
 class LA3DMConfig:
-    """Settings of the la3dm benchmark (defaults: the protocol of the module docstring)."""
+    """Settings of the la3dm benchmark (defaults: the protocol of the module docstring).
+
+    Attributes
+    ----------
+    data : str
+        The ``la3dm`` folder.
+    out : str
+        Output folder.
+    world : str
+        ``"sim_structured"`` or ``"sim_unstructured"``.
+    heldout : tuple of int
+        Scans (numbered from 1) whose rays give the test labels.
+    mapped : tuple of int, optional
+        Scans inserted into the maps, in this order (default: every scan not held out).
+    resolution, block_size, max_range, gap : float
+        Cell and block size, the range cut and the virtual-empty-point gap, metres.
+    max_points_per_gp : int or None
+        Chunk cap of the GP map.
+    init_hyperparameters : dict
+        Where the training starts.
+    train_blocks : int
+        Blocks used by the training.
+    dask_workers : int
+        Worker processes of the local Dask cluster that rebuilds the GP map (0: no Dask
+        run).
+    seed : int
+        Seed of the labels, the chunking and the training blocks.
+    pictures : bool
+        Draw the figures.
+    """
 
     data: str
     out: str
     world: str = "sim_structured"
     heldout: tuple[int, ...] = (1, 4, 7, 10)
+    mapped: tuple[int, ...] | None = None
     resolution: float = 0.1
     block_size: float = 1.0
     max_range: float = 8.0
@@ -58,13 +91,29 @@ class LA3DMConfig:
 
 
 def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -> dict:
-    """Run the benchmark; write ``results.json``, ``report.md`` and figures to ``cfg.out``."""
+    """Run the benchmark; write ``results.json``, ``report.md`` and figures to ``cfg.out``.
+
+    Parameters
+    ----------
+    cfg : LA3DMConfig
+    progress : callable, optional
+        Called with a short message at the start of each stage.
+
+    Returns
+    -------
+    dict
+        The contents of ``results.json``: ``config``, ``machine``, ``hyperparameters``,
+        ``training``, ``points``, ``plsc``, ``per_scan`` and ``totals`` (times),
+        ``dask``, ``scores`` (per map, on the held-out labels), ``seconds`` and, with
+        pictures, ``figures``.
+    """
     say = progress or (lambda msg: None)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     scans = load_la3dm(cfg.data, cfg.world)
-    mapped = [s for i, s in enumerate(scans, 1) if i not in cfg.heldout]
+    numbers = _mapped_scans(cfg, len(scans))
+    mapped = [scans[i - 1] for i in numbers]
     held = [within_range(s, cfg.max_range) for i, s in enumerate(scans, 1) if i in cfg.heldout]
     gp_scans = [within_range(s, cfg.max_range) for s in mapped]
     xyz, labels = heldout_labels(held, 2 * cfg.resolution, seed=cfg.seed)
@@ -92,8 +141,11 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
     m = GPMap(**common, hyperparameters=hp)
     gp_stats = [m.update(s.points, s.origins).last_update_ for s in gp_scans]
 
-    say(f"GP map on a local Dask cluster of {cfg.dask_workers} workers")
-    dask = _dask_run(common, hp, gp_scans, cfg.dask_workers, m)
+    if cfg.dask_workers:
+        say(f"GP map on a local Dask cluster of {cfg.dask_workers} workers")
+        dask = _dask_run(common, hp, gp_scans, cfg.dask_workers, m)
+    else:
+        dask = {"skipped": "no Dask run was asked for (dask_workers = 0)"}
 
     p_om = om.occupancy(xyz)
     p_gp = m.occupancy(xyz)
@@ -125,9 +177,7 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
                 "gp_blocks": g.n_blocks,
                 "gp_chunks": g.n_chunks,
             }
-            for i, o, g in zip(
-                [i for i in range(1, 13) if i not in cfg.heldout], om_seconds, gp_stats, strict=True
-            )
+            for i, o, g in zip(numbers, om_seconds, gp_stats, strict=True)
         ],
         "totals": {
             "octomap_seconds": float(sum(om_seconds)),
@@ -143,11 +193,29 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
     }
     if cfg.pictures:
         say("figures")
-        results["figures"] = _figures(out, m, om, xyz, labels, {"OctoMap": p_om, "GP map": p_gp})
+        probs = {"OctoMap": p_om, "GP map": p_gp}
+        results["figures"] = _figures(out, m, om, xyz, labels, probs, cfg.heldout)
     results["seconds"] = time.perf_counter() - t_all
-    write_json(out / "results.json", results)
-    (out / "report.md").write_text(_report(results), encoding="utf-8")
+    _report(results).write(out, results)
     return results
+
+
+def _mapped_scans(cfg: LA3DMConfig, n: int) -> tuple[int, ...]:
+    """The numbers (from 1) of the scans to map; checks them against the ``n`` scans."""
+    numbers = (
+        tuple(i for i in range(1, n + 1) if i not in cfg.heldout)
+        if cfg.mapped is None
+        else tuple(cfg.mapped)
+    )
+    bad = [i for i in (*numbers, *cfg.heldout) if not 1 <= i <= n]
+    if bad or not numbers or not cfg.heldout:
+        raise InputError(
+            f"`heldout` and `mapped` must be non-empty scan numbers in 1..{n}, "
+            f"got heldout={cfg.heldout}, mapped={cfg.mapped}"
+        )
+    if set(numbers) & set(cfg.heldout):
+        raise InputError(f"scans {sorted(set(numbers) & set(cfg.heldout))} are mapped and held out")
+    return numbers
 
 
 def _dask_run(common: dict, hp: dict, scans, workers: int, local: GPMap) -> dict:
@@ -183,7 +251,9 @@ def _dask_run(common: dict, hp: dict, scans, workers: int, local: GPMap) -> dict
     }
 
 
-def _figures(out: Path, m: GPMap, om: OctoMapBaseline, xyz, labels, probs: dict) -> dict:
+def _figures(
+    out: Path, m: GPMap, om: OctoMapBaseline, xyz, labels, probs: dict, heldout: tuple[int, ...]
+) -> dict:
     from ..viz import Layer, plot_curves, plot_panels
 
     cells, p = m.known_cells()
@@ -214,65 +284,66 @@ def _figures(out: Path, m: GPMap, om: OctoMapBaseline, xyz, labels, probs: dict)
         out / "fig_roc.png",
         xlabel="false positive rate",
         ylabel="true positive rate",
-        title="held-out rays (scans 1, 4, 7, 10)",
+        title=f"held-out rays (scans {', '.join(map(str, heldout))})",
         diagonal=True,
     )
     return {"maps": "fig_maps.png", "roc": "fig_roc.png"}
 
 
-def _report(r: dict) -> str:
-    t, sc, mc, d = r["totals"], r["scores"], r["machine"], r["dask"]
-    hp = r["hyperparameters"]
-    lines = [
-        f"# la3dm {r['config']['world']}: GP map vs OctoMap",
-        "",
-        f"Machine: {mc['nproc']} cores, {mc['cpu']}, torch {mc['torch']}. "
-        f"Whole run {r['seconds']:.0f} s.",
-        "",
-        f"{r['points']['mapped_hits']} hits mapped (8 scans; {r['points']['gp_hits_within_range']} "
-        f"within 8 m for the GP map); {r['points']['test_points']} held-out test points "
-        f"({r['points']['test_occupied']} occupied). Hyperparameters trained in "
-        f"{r['training']['seconds']:.1f} s: "
-        + ", ".join(f"{k} {v:.4g}" for k, v in hp.items())
-        + ".",
-        "",
-        "| map | ROC AUC | accuracy | F1 | Brier | known | time, 8 scans (s) | / OctoMap |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    times = {
-        "octomap": t["octomap_seconds"],
-        "gp_cell": t["gp_seconds"],
-        "gp_cell_calibrated": t["gp_seconds"],
-    }
-    names = {
-        "octomap": "OctoMap",
-        "gp_cell": "GP map, cell updates (default PLSC)",
-        "gp_cell_calibrated": "GP map, PLSC calibrated on the mapped scans",
-    }
-    for k, s in sc.items():
-        lines.append(
-            f"| {names[k]} | {s['auc']:.3f} | {s['accuracy']:.3f} | {s['f1']:.3f} | "
-            f"{s['brier']:.3f} | {s['known_fraction']:.2f} | {times[k]:.2f} | "
-            f"{times[k] / t['octomap_seconds']:.0f}× |"
-        )
+_NAMES = {
+    "octomap": "OctoMap",
+    "gp_cell": "GP map, cell updates (default PLSC)",
+    "gp_cell_calibrated": "GP map, PLSC calibrated on the mapped scans",
+}
+
+
+def _report(r: dict) -> Report:
+    """The report of the results ``r`` (the contents of ``results.json``)."""
+    t, d, p = r["totals"], r["dask"], r["points"]
+    n = len(r["per_scan"])
+    rep = Report(f"la3dm {r['config']['world']}: GP map vs OctoMap")
+    rep.machine(r["machine"], r["seconds"])
+    hp = ", ".join(f"{k} {v:.4g}" for k, v in r["hyperparameters"].items())
+    rep.paragraph(
+        f"{p['mapped_hits']} hits mapped ({n} scans; {p['gp_hits_within_range']} within "
+        f"{r['config']['max_range']:g} m for the GP map); {p['test_points']} held-out test "
+        f"points ({p['test_occupied']} occupied). Hyperparameters trained in "
+        f"{r['training']['seconds']:.1f} s: {hp}."
+    )
+    header = ["map", "ROC AUC", "accuracy", "F1", "Brier", "known", f"time, {n} scans (s)"]
+    rep.table([*header, "/ OctoMap"], [_score_row(k, s, t) for k, s in r["scores"].items()])
     if "seconds" in d:
-        lines += [
-            "",
+        rep.paragraph(
             f"Dask, {d['workers']} local worker processes ({d['threads_per_worker']} thread each): "
             f"{d['seconds']:.2f} s against {t['gp_seconds']:.2f} s in one process; largest "
             f"difference from the local map: mean {d['max_abs_mean_difference']:.1e} m, "
-            f"variance {d['max_rel_var_difference']:.1e} relative.",
-        ]
-    lines += [
-        "",
-        "| scan | OctoMap (s) | GP (s) | GP blocks | GP chunks |",
-        "|---|---|---|---|---|",
-    ]
-    for s in r["per_scan"]:
-        lines.append(
-            f"| {s['scan']} | {s['octomap_seconds']:.3f} | {s['gp_seconds']:.2f} | "
-            f"{s['gp_blocks']} | {s['gp_chunks']} |"
+            f"variance {d['max_rel_var_difference']:.1e} relative."
         )
+    rep.table(
+        ["scan", "OctoMap (s)", "GP (s)", "GP blocks", "GP chunks"],
+        [
+            [
+                s["scan"],
+                f"{s['octomap_seconds']:.3f}",
+                f"{s['gp_seconds']:.2f}",
+                s["gp_blocks"],
+                s["gp_chunks"],
+            ]
+            for s in r["per_scan"]
+        ],
+    )
     if "figures" in r:
-        lines += ["", "![maps](fig_maps.png)", "", "![ROC](fig_roc.png)"]
-    return "\n".join(lines) + "\n"
+        rep.figures(r["figures"])
+    return rep
+
+
+def _score_row(key: str, s: dict, totals: dict) -> list[str]:
+    """One map's scores with its mapping time (both GP rows share the GP map's time)."""
+    seconds = totals["octomap_seconds"] if key == "octomap" else totals["gp_seconds"]
+    return [
+        _NAMES[key],
+        *(f"{s[q]:.3f}" for q in ("auc", "accuracy", "f1", "brier")),
+        f"{s['known_fraction']:.2f}",
+        f"{seconds:.2f}",
+        f"{seconds / totals['octomap_seconds']:.0f}×",
+    ]

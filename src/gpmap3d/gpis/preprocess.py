@@ -1,18 +1,27 @@
 """Pre-processing of object point clouds for GPIS (Gandler 2017, Sec. 3.2.1).
 
-The cloud is centred on its bounding-box centre and scaled so that it fits the unit
-ball; the transform is recorded and undone on every output. "Topology" points give
-the implicit function an inside and an outside. GPIS uses the thesis's sign
-convention (Eq. 2.14): f < 0 inside, f = 0 on the surface, f > 0 outside.
+Two steps, in the order :meth:`gpmap3d.gpis.GPIS.fit` runs them:
+
+1. :func:`check_object` validates the points, normals, sensor labels and interior
+   points (cheap; before any work);
+2. :func:`training_set` centres the cloud on its bounding-box centre and scales it into
+   the unit ball (the transform is recorded and undone on every output), estimates
+   normals where needed and adds the "topology" points that give the implicit function
+   an inside and an outside.
+
+Sign convention: **positive inside**, as :class:`gpmap3d.GPMap` and
+:class:`gpmap3d.types.Prediction`: f > 0 inside, f = 0 on the surface, f < 0 outside
+(the thesis's Eq. 2.14 has the opposite sign; the GP is linear in its targets, so the
+flip changes nothing but the sign of the mean).
 
 Topology modes (combine with ``+``):
 
-``centre``   target −1 at the centre (right for star-shaped objects)
-``interior`` target −1 at user-given interior points
-``sphere``   target +1 on an enclosing sphere of radius ``sphere_radius`` (normalised units)
-``normals``  points offset by ±``normal_offset`` along the normals, targets ±offset,
-             with the noise of the point they come from (right for any shape,
-             cavities included; fixes the slope of the function at the surface)
+``centre``   target +1 at the centre (right for star-shaped objects)
+``interior`` target +1 at user-given interior points
+``sphere``   target −1 on an enclosing sphere of radius ``sphere_radius`` (normalised units)
+``normals``  points offset by ±``normal_offset`` along the normals, targets ∓offset
+             (outside negative), with the noise of the point they come from (right for
+             any shape, cavities included; fixes the slope of the function at the surface)
 ``auto``     ``normals+sphere``, with normals estimated from the cloud
              (:func:`estimate_normals`) when none are given
 
@@ -25,6 +34,7 @@ which marching cubes then places poorly; measured on a noisy unit sphere, Chamfe
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -33,11 +43,16 @@ from ..exceptions import InputError
 
 __all__ = [
     "Normalisation",
+    "ObjectInput",
+    "TrainingSet",
     "check_cloud",
+    "check_object",
+    "count_training_inputs",
     "estimate_normals",
     "fibonacci_sphere",
     "parse_topology",
     "topology_points",
+    "training_set",
 ]
 
 MODES = ("centre", "interior", "sphere", "normals")
@@ -124,7 +139,7 @@ def topology_points(
     normal_offset: float = 0.05,
     interior: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Extra inputs (K, 3), targets (K,) and sources (K,) in normalised coordinates.
+    """Extra inputs (K, 3), targets (K,) (positive inside) and sources (K,), normalised.
 
     ``sources[k]`` is the index of the surface point an offset point was made from
     (it shares that point's noise: it inherits its position error), or −1 for the
@@ -133,21 +148,166 @@ def topology_points(
     xs, ys, src = [], [], []
     if "centre" in modes:
         xs.append(np.zeros((1, 3)))
-        ys.append(np.array([-1.0]))
+        ys.append(np.array([1.0]))
         src.append(np.array([-1]))
     if "interior" in modes:
         xs.append(interior)
-        ys.append(np.full(len(interior), -1.0))
+        ys.append(np.full(len(interior), 1.0))
         src.append(np.full(len(interior), -1))
     if "sphere" in modes:
         xs.append(fibonacci_sphere(n_sphere, sphere_radius))
-        ys.append(np.full(n_sphere, 1.0))
+        ys.append(np.full(n_sphere, -1.0))
         src.append(np.full(n_sphere, -1))
     if "normals" in modes:
         xs += [u + normal_offset * normals, u - normal_offset * normals]
-        ys += [np.full(len(u), normal_offset), np.full(len(u), -normal_offset)]
+        ys += [np.full(len(u), -normal_offset), np.full(len(u), normal_offset)]  # outside < 0
         src += [np.arange(len(u)), np.arange(len(u))]
     return np.concatenate(xs), np.concatenate(ys), np.concatenate(src).astype(np.int64)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectInput:
+    """A validated object, in input units (the output of :func:`check_object`).
+
+    Attributes
+    ----------
+    points : (N, 3) float64
+        Surface points.
+    normals : (N, 3) float64 or None
+        Unit normals, outwards.
+    group : (N,) int64
+        Index into ``labels`` of each point's sensor.
+    labels : list of str
+        Sensor labels, sorted (``["points"]`` when none were given).
+    interior : (K, 3) float64 or None
+        Points known to be inside.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None
+    group: np.ndarray
+    labels: list[str]
+    interior: np.ndarray | None
+
+
+def check_object(
+    points, normals=None, *, labels: Sequence | None = None, interior=None
+) -> ObjectInput:
+    """Validate the inputs of :meth:`GPIS.fit <gpmap3d.gpis.GPIS.fit>`; normalise the normals.
+
+    Raises
+    ------
+    InputError
+        Naming the argument and the problem (see :func:`check_cloud`; normals of another
+        shape or of zero length; labels of another length).
+    """
+    pts = check_cloud(points)
+    n = len(pts)
+    nrm = None
+    if normals is not None:
+        nrm = as_points(normals, "normals")
+        if nrm.shape != pts.shape:
+            raise InputError(f"`normals` must have shape {pts.shape}, got {nrm.shape}")
+        length = np.linalg.norm(nrm, axis=1)
+        if np.any(length == 0):
+            raise InputError(f"normal {int(np.flatnonzero(length == 0)[0])} has zero length")
+        nrm = nrm / length[:, None]
+    if labels is None:
+        names, group = ["points"], np.zeros(n, dtype=np.int64)
+    else:
+        lab = np.asarray(labels)
+        if lab.shape != (n,):
+            raise InputError(f"`labels` must have shape ({n},), got {lab.shape}")
+        values, group = np.unique(lab, return_inverse=True)
+        names, group = [str(v) for v in values], np.asarray(group, dtype=np.int64).reshape(-1)
+    inner = None if interior is None else as_points(interior, "interior")
+    return ObjectInput(pts, nrm, group, names, inner)
+
+
+def count_training_inputs(
+    n: int, modes: tuple[str, ...], *, n_sphere: int, n_interior: int = 0
+) -> int:
+    """Training inputs of :func:`training_set` for ``n`` points, without building them."""
+    return (
+        n
+        + ("centre" in modes)
+        + n_interior * ("interior" in modes)
+        + n_sphere * ("sphere" in modes)
+        + 2 * n * ("normals" in modes)
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingSet:
+    """The regression problem of one object, normalised (output of :func:`training_set`).
+
+    Attributes
+    ----------
+    X : (T, 3) float64
+        Inputs: the ``n_points`` surface points first, then the topology points.
+    y : (T,) float64
+        Targets, positive inside (0 on the surface).
+    group : (T,) int64
+        Noise group of each input: ``0 .. len(labels) - 1`` a sensor label (offset points
+        share the label of their surface point), ``len(labels)`` the fixed topology noise.
+    labels : list of str
+    n_points : int
+    normalisation : Normalisation
+    modes : tuple of str
+        Topology modes used.
+    normals_estimated : bool
+        Whether the normal offsets come from :func:`estimate_normals`.
+    """
+
+    X: np.ndarray
+    y: np.ndarray
+    group: np.ndarray
+    labels: list[str]
+    n_points: int
+    normalisation: Normalisation
+    modes: tuple[str, ...]
+    normals_estimated: bool
+
+
+def training_set(
+    obj: ObjectInput,
+    modes: tuple[str, ...],
+    *,
+    sphere_radius: float,
+    n_sphere: int,
+    normal_offset: float,
+) -> TrainingSet:
+    """Normalise an object into the unit ball and add its topology points.
+
+    Normals are estimated (on the normalised cloud) when ``modes`` has ``normals`` and
+    the object has none.
+    """
+    norm = Normalisation.of(obj.points)
+    u = norm.forward(obj.points)
+    estimated = "normals" in modes and obj.normals is None
+    nrm = estimate_normals(u) if estimated else obj.normals
+    inner = None if obj.interior is None else norm.forward(obj.interior)
+    Xt, yt, src = topology_points(
+        u,
+        nrm,
+        modes,
+        sphere_radius=sphere_radius,
+        n_sphere=n_sphere,
+        normal_offset=normal_offset,
+        interior=inner,
+    )
+    fixed = len(obj.labels)
+    group = np.concatenate([obj.group, np.where(src >= 0, obj.group[np.maximum(src, 0)], fixed)])
+    return TrainingSet(
+        X=np.concatenate([u, Xt]),
+        y=np.concatenate([np.zeros(len(u)), yt]),
+        group=group,
+        labels=obj.labels,
+        n_points=len(u),
+        normalisation=norm,
+        modes=modes,
+        normals_estimated=estimated,
+    )
 
 
 def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:

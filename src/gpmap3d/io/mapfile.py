@@ -17,6 +17,12 @@ layout), read with ``allow_pickle=False``, so loading never runs code:
     (K, Q) and (K, Q, Q), block updates: the whitened information of every block (only
     the lower triangle of ``lam_w`` is meaningful).
 
+The state arrays are :meth:`~gpmap3d.bcm.InformationState.to_arrays` of the map's BCM
+state, and their shapes its ``array_shapes``. :func:`save_map` and :func:`load_map`
+(behind :meth:`GPMap.save <gpmap3d.GPMap.save>` and :meth:`GPMap.load
+<gpmap3d.GPMap.load>`) build and rebuild a map; :func:`write_map_file` and
+:func:`read_map_file` only write and check the archive.
+
 Only predicted blocks are stored. Writes go to a temporary file that is renamed over
 the target, so an interrupted save leaves the previous file intact. Version policy: a
 file of a newer version is refused; older versions are migrated by :data:`MIGRATIONS`
@@ -33,17 +39,108 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bcm import STATES
+from ..distributed import connect
 from ..exceptions import FileFormatError, InputError
+from ..kernels import make_kernel
 from ._atomic import atomic_write
 
-__all__ = ["FORMAT", "MIGRATIONS", "VERSION", "read_map_file", "write_map_file"]
+__all__ = [
+    "FORMAT",
+    "MIGRATIONS",
+    "VERSION",
+    "load_map",
+    "map_params",
+    "read_map_file",
+    "save_map",
+    "write_map_file",
+]
 
 FORMAT = "gpmap3d-map"
 VERSION = 1
 #: ``{old_version: function(header, arrays) -> (header, arrays)}`` upgrading by one version.
 MIGRATIONS: dict[int, Callable[[dict, dict], tuple[dict, dict]]] = {}
 
-_ARRAYS = {"cell": ("xi", "lam"), "block": ("xi_w", "lam_w")}
+
+# The map is passed in (``m``, ``cls``) rather than imported: gpmap.py delegates here, and
+# this module must not import it back.
+
+
+def map_params(m) -> dict:
+    """The constructor arguments that rebuild :class:`~gpmap3d.GPMap` ``m`` (without its
+    data): the header's ``params``.
+
+    Raises
+    ------
+    InputError
+        If the kernel cannot be written as a spec string.
+    """
+    spec = m.kernel.spec
+    if repr(make_kernel(spec)) != repr(m.kernel):
+        raise InputError(
+            f"cannot save a map with kernel {m.kernel!r}: its spec {spec!r} does not "
+            "rebuild it (use a kernel given by a spec string)"
+        )
+    return {
+        "resolution": m.resolution,
+        "block_size": m.block_size,
+        "kernel": spec,
+        "hyperparameters": m.hyperparameters,
+        "gap": m.gap,
+        "max_points_per_gp": m.max_points_per_gp,
+        "update": m.update_mode,
+        "seed": m.seed,
+        "occupancy_alpha": m.occupancy_alpha,
+        "occupancy_beta": m.occupancy_beta,
+        "dtype": str(m.dtype).removeprefix("torch."),
+    }
+
+
+def save_map(m, path: str | os.PathLike, *, rows: np.ndarray | None = None) -> Path:
+    """Write :class:`~gpmap3d.GPMap` ``m`` to ``path`` atomically (:meth:`GPMap.save
+    <gpmap3d.GPMap.save>`).
+
+    ``rows`` keeps only those blocks (in that order), as :meth:`GPMap.crop
+    <gpmap3d.GPMap.crop>` spills them; the parameters and counters are the map's.
+    """
+    params = map_params(m)
+    blocks = m._blocks if rows is None else m._blocks.take(rows)
+    header = {
+        "params": params,
+        "n_updates": m.n_updates,
+        "rng_state": m._rng.bit_generator.state,
+        "n_blocks": len(blocks),
+        "cells_per_block": m.grid.cells_per_block,
+    }
+    return write_map_file(path, header, blocks.to_arrays())
+
+
+def load_map(path: str | os.PathLike, cls: type, *, device: str = "cpu", executor=None):
+    """Rebuild the map saved in ``path`` as a ``cls`` (:class:`~gpmap3d.GPMap` or a
+    subclass; :meth:`GPMap.load <gpmap3d.GPMap.load>`); ``device`` and ``executor`` as
+    in its constructor.
+
+    Raises
+    ------
+    FileFormatError
+        If the file is missing, truncated, corrupted, foreign, of a newer format
+        version, or inconsistent; no partial map is ever returned.
+    """
+    header, arrays = read_map_file(path)
+    try:
+        m = cls(**header["params"], device=device)
+        m._rng.bit_generator.state = header["rng_state"]
+        n_updates = int(header["n_updates"])
+    except (InputError, TypeError, ValueError, KeyError) as exc:
+        raise FileFormatError(f"{path}: invalid map parameters: {exc}") from None
+    m.executor = connect(executor)  # outside: a scheduler error is not a file error
+    if header["cells_per_block"] != m.grid.cells_per_block:
+        raise FileFormatError(f"{path}: cells per block do not match resolution/block size")
+    if len(np.unique(arrays["codes"])) != len(arrays["codes"]):
+        raise FileFormatError(f"{path}: duplicate block codes")
+    m._blocks.append_arrays(arrays)
+    m._n_updates = n_updates
+    return m
 
 
 def write_map_file(path: str | os.PathLike, header: dict, arrays: dict[str, np.ndarray]) -> Path:
@@ -134,12 +231,9 @@ def _check(path: Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
         K, Q = int(header["n_blocks"]), int(header["cells_per_block"])
     except (KeyError, TypeError, ValueError) as exc:
         raise FileFormatError(f"{path}: incomplete map header ({exc})") from None
-    if mode not in _ARRAYS:
+    if mode not in STATES:
         raise FileFormatError(f"{path}: unknown update mode {mode!r}")
-    want = {"codes": (K,)}
-    a, b = _ARRAYS[mode]
-    want[a] = (K, Q)
-    want[b] = (K, Q) if mode == "cell" else (K, Q, Q)
+    want = {"codes": (K,), **STATES[mode].array_shapes(K, Q)}
     for k, shape in want.items():
         if k not in arrays:
             raise FileFormatError(f"{path}: map array {k!r} is missing")

@@ -1,0 +1,138 @@
+"""The predicted blocks of a map: block codes → state rows, and their fused BCM state.
+
+A :class:`BlockMap` is the data of a :class:`~gpmap3d.GPMap` (besides its parameters
+and counters): queries read it, :meth:`~gpmap3d.GPMap.crop` cuts it, and
+:mod:`gpmap3d.io.mapfile` writes and rebuilds it. Row ``r`` of the state holds block
+``codes[r]``; a cell of a block never predicted has the prior, mean 0 and variance
+k(x, x).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from . import blocks as _blocks
+from .bcm import InformationState
+from .blocks import BlockGrid, BlockIndex
+from .exceptions import InputError
+from .types import CellTable
+
+__all__ = ["BlockMap"]
+
+
+class BlockMap:
+    """Predicted blocks on ``grid`` and their information ``state``.
+
+    Parameters
+    ----------
+    grid : BlockGrid
+    state : InformationState
+        Row ``r`` holds block ``codes[r]``.
+    codes : (K,) int64 ndarray, optional
+        Unique block codes of the state's rows (default: none, for an empty state).
+    """
+
+    def __init__(
+        self, grid: BlockGrid, state: InformationState, codes: np.ndarray | None = None
+    ) -> None:
+        codes = np.zeros(0, dtype=np.int64) if codes is None else np.asarray(codes, np.int64)
+        self.grid = grid
+        self.state = state
+        if len(np.unique(codes)) != len(codes) or len(codes) != len(state):
+            raise ValueError("a BlockMap needs unique codes, one per row of its state")
+        self.index = BlockIndex()
+        self.index.insert(codes)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    @property
+    def nbytes(self) -> int:
+        """Memory of the state and the index, bytes."""
+        return self.state.nbytes + self.index.nbytes
+
+    @property
+    def codes(self) -> np.ndarray:
+        """(K,) int64 block codes, in row order."""
+        return self.index.codes
+
+    @property
+    def keys(self) -> np.ndarray:
+        """(K, 3) int64 block keys, in row order."""
+        return _blocks.decode(self.index.codes)
+
+    def insert(self, codes: np.ndarray) -> tuple[np.ndarray, int]:
+        """Rows of blocks ``codes (N,)`` (unique), appending the absent ones at the prior.
+
+        Returns the rows (N,) and how many blocks were new.
+        """
+        rows, n_new = self.index.insert(codes)
+        self.state.extend(n_new)
+        return rows, n_new
+
+    def take(self, rows: np.ndarray) -> BlockMap:
+        """A new map holding blocks ``rows`` of this one, in that order."""
+        return BlockMap(self.grid, self.state.take(rows), self.index.codes[rows])
+
+    def predict(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fused mean and variance (M,) of the cell containing each point ``xyz (M, 3)``."""
+        mean = np.zeros(len(xyz))
+        var = np.full(len(xyz), self.state.prior_var)
+        if len(xyz) == 0 or len(self) == 0:
+            return mean, var
+        cells = self.grid.cells_of(xyz)
+        keys = self.grid.blocks_of_cells(cells)
+        ok = _blocks.in_range(keys)
+        codes = np.full(len(xyz), -1, dtype=np.int64)
+        codes[ok] = _blocks.encode(keys[ok])
+        rows, local = self.index.lookup(codes), self.grid.local_index(cells)
+        found = rows >= 0
+        if found.any():
+            mu, s2 = self.state.cell_mean_var(rows[found], local[found])
+            mean[found] = mu.cpu().numpy()
+            var[found] = s2.cpu().numpy()
+        return mean, var
+
+    def fields(self) -> tuple[np.ndarray, np.ndarray]:
+        """Fused mean and variance (K, m³) of every cell of every block, in row order."""
+        mean, var = self.state.mean_var(np.arange(len(self)))
+        return mean.cpu().numpy(), var.cpu().numpy()
+
+    def cells(self) -> CellTable:
+        """Centres, means and variances of all predicted cells, block by block."""
+        if not len(self):
+            return CellTable(np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+        mean, var = self.fields()
+        xyz = self.grid.cell_centres(self.keys).reshape(-1, 3)
+        return CellTable(xyz, mean.reshape(-1), var.reshape(-1))
+
+    def overlapping(self, lo, hi) -> np.ndarray:
+        """(K,) bool: which blocks overlap the box ``[lo, hi]`` (corners (3,), metres)."""
+        lo = np.asarray(lo, dtype=np.float64).reshape(3)
+        hi = np.asarray(hi, dtype=np.float64).reshape(3)
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+            raise InputError(f"crop box must be finite with lo <= hi, got {lo}, {hi}")
+        corner = self.keys * self.grid.block_size
+        return np.all((corner + self.grid.block_size > lo) & (corner < hi), axis=1)
+
+    def information(self, key) -> tuple[np.ndarray, np.ndarray]:
+        """ξ (m³,) and Λ (m³, m³) of block ``key`` (block states only)."""
+        row = self.index.lookup(_blocks.encode(np.asarray(key).reshape(1, 3)))
+        if row[0] < 0:
+            raise InputError(f"block {list(key)} has not been predicted")
+        xi, lam = self.state.information(row)
+        return xi[0].cpu().numpy(), lam[0].cpu().numpy()
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The state's arrays, then ``codes``: the map file's arrays."""
+        return {**self.state.to_arrays(), "codes": self.index.codes}
+
+    def append_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
+        """Append the blocks of ``arrays`` (as from :meth:`to_arrays`; codes new and unique)."""
+        codes = np.asarray(arrays["codes"], dtype=np.int64)
+        if len(np.unique(codes)) != len(codes) or (self.index.lookup(codes) >= 0).any():
+            raise ValueError("appended block codes must be new and unique")
+        self.index.insert(codes)
+        self.state.append_arrays(arrays)

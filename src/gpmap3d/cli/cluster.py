@@ -1,0 +1,100 @@
+"""``gpmap3d cluster``: cluster objects by shape (:mod:`gpmap3d.experiments.clustering`)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..exceptions import InputError
+from ..experiments.clustering import (
+    ClusterConfig,
+    benchmark_meshes,
+    cluster_meshes,
+    labels_for,
+    object_mesh,
+    read_labels,
+)
+from .options import bandwidth, defaults
+from .progress import Status
+
+
+def add_parser(sub) -> None:
+    d = defaults(ClusterConfig)
+    p = sub.add_parser(
+        "cluster",
+        help="cluster objects by shape (GPIS meshes, curvature features, spectral clustering)",
+        description="Reconstruct each object with GPIS (or read the files as meshes with "
+        "--meshes), compute principal-curvature features, MMD distances and spectral "
+        "clusters; write clusters.json, report.md and pictures.",
+    )
+    p.add_argument("files", nargs="*", help="object files (meshes or point clouds)")
+    p.add_argument("--out", required=True)
+    p.add_argument(
+        "--clusters",
+        type=int,
+        default=d["n_clusters"],
+        help="number of clusters (default: eigengap)",
+    )
+    p.add_argument("--labels", help="CSV of 'file,label' rows, for scores")
+    p.add_argument("--meshes", action="store_true", help="use the files as meshes (no GPIS)")
+    p.add_argument(
+        "--benchmark",
+        type=int,
+        default=None,
+        metavar="N",
+        help="instead of files: N generated boxes, cylinders and ellipsoids each",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=defaults(benchmark_meshes)["noise_pct"],
+        help="benchmark: noise, %% of each object's diagonal (default %(default)s)",
+    )
+    p.add_argument(
+        "--points", type=int, default=d["n_points"], help="points per object (default %(default)s)"
+    )
+    p.add_argument(
+        "--bandwidth",
+        type=bandwidth,
+        default=d["bandwidth"],
+        help="feature kernel bandwidth, or 'median' (default; 1 is the thesis's exp(-G))",
+    )
+    p.add_argument("--seed", type=int, default=d["seed"])
+    p.add_argument("--no-pictures", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = ClusterConfig(
+        n_clusters=args.clusters,
+        bandwidth=args.bandwidth,
+        n_points=args.points,
+        seed=args.seed,
+        pictures=not args.no_pictures,
+    )
+    if bool(args.files) == (args.benchmark is not None):
+        raise InputError("give object files or --benchmark N (one of the two)")
+    with Status("cluster", enabled=not args.no_progress) as status:
+        if args.benchmark is not None:
+            names, labels, meshes = benchmark_meshes(
+                args.benchmark, cfg, noise_pct=args.noise, progress=status
+            )
+        else:
+            names = [Path(f).name for f in args.files]
+            labels = labels_for(args.files, read_labels(args.labels)) if args.labels else None
+            meshes = []
+            for f in args.files:
+                status(f"{'reading' if args.meshes else 'GPIS of'} {Path(f).name}")
+                meshes.append(object_mesh(f, as_mesh=args.meshes, cfg=cfg))
+        r = cluster_meshes(names, meshes, args.out, cfg, labels=labels, progress=status)
+    print(f"{len(names)} objects in {r['n_clusters']} clusters:")
+    for n in names:
+        print(
+            f"  {n:24s} cluster {r['assignments'][n]}"
+            + (f"  (label {r['labels'][n]})" if "labels" in r else "")
+        )
+    if "scores" in r:
+        s = r["scores"]
+        print(f"ARI {s['ari']:.3f}, NMI {s['nmi']:.3f}, purity {s['purity']:.3f}")
+    print(f"wrote clusters.json, report.md and figures to {args.out}")
+    return 0

@@ -1,0 +1,58 @@
+"""``gpmap3d demo``: map the built-in synthetic scene (:mod:`gpmap3d.experiments.demo`)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..experiments.demo import DEMO_MAX_POINTS_PER_GP, run_demo
+from .map import print_summary
+from .options import defaults, map_options, map_params
+from .progress import Status
+
+
+def add_parser(sub) -> None:
+    d = defaults(run_demo)
+    p = sub.add_parser(
+        "demo",
+        help="map the built-in synthetic scene",
+        description="Scan a built-in scene of analytic shapes by ray casting, map it "
+        "scan by scan and write the mesh, occupancy grid, pictures and a summary.",
+    )
+    p.add_argument(
+        "--scans", type=int, default=d["n_scans"], help="number of scans (default %(default)s)"
+    )
+    p.add_argument(
+        "--rays", type=int, default=d["n_rays"], help="rays per axis per scan (default %(default)s)"
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=d["noise_std"],
+        help="range noise std, m (default %(default)s)",
+    )
+    map_options(p, max_points_per_gp=DEMO_MAX_POINTS_PER_GP)
+
+
+def run(args: argparse.Namespace) -> int:
+    with Status("demo", enabled=not args.no_progress) as status:
+        summary = run_demo(
+            args.out,
+            n_scans=args.scans,
+            n_rays=args.rays,
+            noise_std=args.noise,
+            seed=args.seed,
+            params=map_params(args),
+            fit=args.fit,
+            pictures=not args.no_pictures,
+            config=vars(args),
+            log=status.note,
+            progress=status,
+        )
+    print_summary(summary, args.out)
+    err = summary["mesh_error_m"]
+    print(
+        "mesh distance to the true surface: median {:.2f} mm, 95% {:.2f} mm, max {:.2f} mm".format(
+            *(1e3 * err[k] for k in ("median", "p95", "max"))
+        )
+    )
+    return 0

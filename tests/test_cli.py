@@ -57,6 +57,8 @@ def test_console_script_and_python_m(monkeypatch, capsys):
     (script,) = importlib.metadata.entry_points(group="console_scripts", name="gpmap3d")
     assert script.load() is main
     monkeypatch.setattr(sys, "argv", ["gpmap3d", "config"])
+    # Run it afresh even if another test imported it (runpy warns about a cached module).
+    monkeypatch.delitem(sys.modules, "gpmap3d.cli.__main__", raising=False)
     with pytest.raises(SystemExit) as e:
         runpy.run_module("gpmap3d.cli", run_name="__main__")
     assert e.value.code == 0 and "jitter_max" in json.loads(capsys.readouterr().out)["settings"]

@@ -8,6 +8,7 @@ import json
 
 from ..config import settings
 from ..gpmap import GPMap
+from ..io.mapfile import map_params
 
 
 def add_parser(sub) -> None:
@@ -15,18 +16,7 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    m = GPMap()
-    defaults = {
-        "resolution": m.resolution,
-        "block_size": m.block_size,
-        "kernel": m.kernel.spec,
-        "hyperparameters": m.hyperparameters,
-        "gap": m.gap,
-        "max_points_per_gp": m.max_points_per_gp,
-        "update": m.update_mode,
-        "seed": m.seed,
-        "occupancy_alpha": m.occupancy_alpha,
-        "occupancy_beta": m.occupancy_beta,
-    }
+    # The same parameters a map file stores, so the two never disagree.
+    defaults = map_params(GPMap())
     print(json.dumps({"map": defaults, "settings": dataclasses.asdict(settings)}, indent=2))
     return 0

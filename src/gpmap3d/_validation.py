@@ -118,3 +118,12 @@ def check_choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise InputError(f"`{name}` must be one of {list(choices)}, got {value!r}")
     return str(value)
+
+
+def check_variance_threshold(value: Any, auto: float) -> float | None:
+    """A mesh's ``variance_threshold``: "auto" gives ``auto`` (the estimator's surface
+    variance), None stays None (keep every cell), anything else must be a positive number."""
+    if isinstance(value, str):
+        check_choice(value, "variance_threshold", ("auto",))
+        return auto
+    return None if value is None else check_positive(value, "variance_threshold")

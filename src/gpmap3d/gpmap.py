@@ -20,7 +20,13 @@ import numpy as np
 import torch
 
 from . import blocks as _blocks
-from ._validation import as_points, check_choice, check_int, check_positive
+from ._validation import (
+    as_points,
+    check_choice,
+    check_int,
+    check_positive,
+    check_variance_threshold,
+)
 from .bcm import new_state
 from .blockmap import BlockMap
 from .blocks import BlockGrid
@@ -351,11 +357,7 @@ class GPMap:
         """
         if not self.n_blocks:
             raise NotFittedError("the map holds no data yet: call update() first")
-        if isinstance(variance_threshold, str):
-            check_choice(variance_threshold, "variance_threshold", ("auto",))
-            variance_threshold = self.surface_variance()
-        elif variance_threshold is not None:
-            variance_threshold = check_positive(variance_threshold, "variance_threshold")
+        variance_threshold = check_variance_threshold(variance_threshold, self.surface_variance())
         mean, var = self._blocks.fields()
         options = dict(level=level, variance_threshold=variance_threshold)
         return marching_cubes_blocks(self.grid, self.block_keys, mean, var, **options)

@@ -21,7 +21,13 @@ import numpy as np
 import scipy.special
 import torch
 
-from .._validation import as_points, check_choice, check_int, check_positive
+from .._validation import (
+    as_points,
+    check_choice,
+    check_int,
+    check_positive,
+    check_variance_threshold,
+)
 from ..config import settings
 from ..exceptions import InputError, NotFittedError
 from ..kernels import Kernel
@@ -389,11 +395,7 @@ class GPIS:
             ``vertices (V, 3)``, ``faces (F, 3)``, ``vertex_variance (V,)``.
         """
         self._check_fitted()
-        if isinstance(variance_threshold, str):
-            check_choice(variance_threshold, "variance_threshold", ("auto",))
-            variance_threshold = self.surface_variance()
-        elif variance_threshold is not None:
-            variance_threshold = check_positive(variance_threshold, "variance_threshold")
+        variance_threshold = check_variance_threshold(variance_threshold, self.surface_variance())
         g = self.grid(resolution, variance="surface", level=level)
         known = np.isfinite(g.var)
         valid = known if variance_threshold is None else known & (g.var <= variance_threshold)

@@ -21,6 +21,7 @@ from ._validation import check_int, check_positive
 from .exceptions import InputError
 
 __all__ = [
+    "CHUNKINGS",
     "NEIGHBOURS",
     "BlockGrid",
     "BlockIndex",
@@ -29,6 +30,7 @@ __all__ = [
     "encode",
     "extended_members",
     "make_chunks",
+    "morton",
 ]
 
 _BITS = 21
@@ -243,17 +245,46 @@ class Chunks:
         return len(self.block_codes)
 
 
+#: Chunking rules of :func:`make_chunks`.
+CHUNKINGS = ("random", "compact")
+
+
+def morton(ijk: np.ndarray) -> np.ndarray:
+    """Morton (Z-order) code (N,) int64 of integer cell indices ``ijk (N, 3)``.
+
+    Interleaves the low 21 bits of each axis (offset to be non-negative), so that
+    nearby cells get nearby codes: sorting by it walks space along a Z curve.
+    """
+    code = np.zeros(len(ijk), dtype=np.uint64)
+    v = (np.asarray(ijk, dtype=np.int64) + _OFFSET) & _MASK
+    for axis in range(3):
+        x = v[:, axis].astype(np.uint64)
+        # Spread 21 bits to every third bit (the usual "part1by2" bit trick).
+        x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+        x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+        x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+        x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+        x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
+        code |= x << np.uint64(axis)
+    return code.astype(np.int64)
+
+
 def make_chunks(
     group_codes: np.ndarray,
     point_index: np.ndarray,
     cap: int | None,
     rng: np.random.Generator,
+    *,
+    point_cells: np.ndarray | None = None,
 ) -> Chunks:
-    """Split each group of points at random into balanced chunks of at most ``cap``.
+    """Split each group of points into balanced chunks of at most ``cap``.
 
     A group of G points becomes ceil(G / cap) chunks whose sizes differ by at most one
     (Kim & Kim's code caps a local GP at 100 points; balanced chunks waste no GP on a
-    small remainder).
+    small remainder). The split is random (the paper's, when ``point_cells`` is None)
+    or spatially compact: consecutive runs of the group's points in Morton order of
+    their cells, so that each chunk covers a small region and the chunks of a block
+    are nearly independent given the field, as the BCM assumes.
 
     Parameters
     ----------
@@ -264,19 +295,27 @@ def make_chunks(
     cap : int or None
         Largest chunk; None keeps each group whole.
     rng : numpy.random.Generator
-        Source of the random split (seeded by the caller).
+        Source of the random split (seeded by the caller); unused by compact chunks.
+    point_cells : (N, 3) int64, optional
+        Cell index of every training point: split each group into compact chunks.
     """
     if cap is not None:
         cap = check_int(cap, "max_points_per_gp")
-    # Sort by block, in random order inside each block.
-    order = np.lexsort((rng.random(len(group_codes)), group_codes))
+    # Sort by block; inside each block at random, or along the Morton curve.
+    inner = (
+        rng.random(len(group_codes)) if point_cells is None else morton(point_cells)[point_index]
+    )
+    order = np.lexsort((inner, group_codes))
     codes = group_codes[order]
     points = point_index[order]
     block_codes, start, counts = np.unique(codes, return_index=True, return_counts=True)
     rank = np.arange(len(codes)) - np.repeat(start, counts)
     n_chunks = np.ones_like(counts) if cap is None else -(-counts // cap)
     first_chunk = np.cumsum(n_chunks) - n_chunks
-    chunk_id = np.repeat(first_chunk, counts) + rank % np.repeat(n_chunks, counts)
+    n_rep, c_rep = np.repeat(n_chunks, counts), np.repeat(counts, counts)
+    # Random: deal the shuffled points round-robin; compact: cut the curve into runs.
+    within = rank % n_rep if point_cells is None else rank * n_rep // c_rep
+    chunk_id = np.repeat(first_chunk, counts) + within
     # Regroup by chunk; a stable sort keeps the random order inside each chunk.
     by_chunk = np.argsort(chunk_id, kind="stable")
     chunk_id = chunk_id[by_chunk]

@@ -39,6 +39,11 @@ class Settings:
     surface_variance_ratio : float
         Default variance threshold of meshes, as a fraction of the prior variance: the
         surface is kept only where the GP is confident.
+    surface_std_cells : float
+        A map's mesh also ends where the standard deviation of the field exceeds this
+        many cells (the surface's position is unknown there): its default variance
+        threshold is ``min(surface_variance_ratio × prior, (surface_std_cells ×
+        resolution)²)``.
     max_grid_bytes : int
         Largest memory a GPIS grid or exact GP may take; larger requests are refused
         with an estimate.
@@ -62,6 +67,7 @@ class Settings:
     variance_floor: float = 1e-12
     unknown_variance_ratio: float = 0.5
     surface_variance_ratio: float = 0.1
+    surface_std_cells: float = 2.0
     batch_bytes: int = 16 * 2**20
     max_grid_bytes: int = 4 * 2**30
     dask_timeout: float = 10.0

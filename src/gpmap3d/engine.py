@@ -27,7 +27,24 @@ from .blocks import BlockGrid, Chunks, decode
 from .distributed import run_in_order
 from .kernels import Grid, Kernel
 
-__all__ = ["ScanProblem", "block_increments", "cell_increments"]
+__all__ = ["FUSIONS", "ScanProblem", "block_increments", "cell_increments", "expert_weights"]
+
+#: Fusion rules of independent (cell) predictions: the BCM of Kim & Kim (2014), the
+#: robust BCM (Deisenroth & Ng 2015) and the generalised product of experts (Cao &
+#: Fleet 2014), normalised over the chunks of one block in one scan.
+FUSIONS = ("bcm", "rbcm", "gpoe")
+
+
+def expert_weights(var: torch.Tensor, prior_var: torch.Tensor, fusion: str) -> torch.Tensor | None:
+    """Weight β of each expert's prediction of each cell; None for the BCM (β = 1).
+
+    Robust BCM and gPoE weigh an expert by the information it has about the cell, the
+    entropy it removes from the prior: ``β = ½ log(σ0² / σ²)`` (≥ 0). A chunk far from a
+    cell says nothing about it and gets β ≈ 0 instead of one vote.
+    """
+    if fusion == "bcm":
+        return None
+    return 0.5 * torch.log(prior_var / var).clamp_min_(0.0)
 
 
 @dataclasses.dataclass
@@ -63,6 +80,8 @@ class ScanProblem:
     jitter: float = 0.0
     #: For a :meth:`subset`: the index of each of its blocks in the full problem.
     block_ids: np.ndarray | None = None
+    #: How the chunks of one block are combined (:data:`FUSIONS`).
+    fusion: str = "bcm"
 
     @classmethod
     def of_scan(
@@ -74,6 +93,7 @@ class ScanProblem:
         offsets: torch.Tensor,
         kernel: Kernel,
         theta: Mapping[str, torch.Tensor],
+        fusion: str = "bcm",
     ) -> ScanProblem:
         """The problem of a scan's training points ``X (N, 3)``, ``y (N,)`` and its chunks,
         as tensors of the dtype and on the device of ``offsets``."""
@@ -82,7 +102,9 @@ class ScanProblem:
             return torch.as_tensor(a, dtype=offsets.dtype, device=offsets.device)
 
         origins = grid.block_origins(decode(chunks.block_codes))
-        return cls(tensor(X), tensor(y), chunks, tensor(origins), offsets, kernel, theta)
+        return cls(
+            tensor(X), tensor(y), chunks, tensor(origins), offsets, kernel, theta, fusion=fusion
+        )
 
     def block_index(self, chunk_idx: np.ndarray) -> np.ndarray:
         """Index in the full problem's ``chunks.block_codes`` of each chunk's block."""
@@ -134,6 +156,7 @@ class ScanProblem:
             kernel=self.kernel,
             theta=self.theta,
             block_ids=blocks if self.block_ids is None else self.block_ids[blocks],
+            fusion=self.fusion,
         )
 
 
@@ -142,17 +165,25 @@ def _cell_batch(
 ) -> tuple[np.ndarray, torch.Tensor, torch.Tensor, float, float]:
     """Independent prediction of chunks ``idx`` of ``p`` (one batch).
 
-    Returns the block index of each chunk (in the full problem), ``μ/σ²`` and
-    ``1/σ² − λ0`` (C, m³), the largest jitter and the seconds taken. A pure function of
-    its arguments, so it runs the same locally or on a worker.
+    Returns the block index of each chunk (in the full problem), ``β μ/σ²`` and
+    ``β (1/σ² − λ0)`` (C, m³) with the weights β of ``p.fusion``
+    (:func:`expert_weights`), β itself for the gPoE (else None), the largest jitter
+    and the seconds taken. A pure function of its arguments, so it runs the same
+    locally or on a worker.
     """
     t0 = time.perf_counter()
     Xb, yb, valid, _ = p.gather(idx)
     gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta)
     mean, var = localgp.predict(gps, p.cells)
-    lam0 = 1.0 / p.kernel.variance(p.theta)
+    prior_var = p.kernel.variance(p.theta)
+    a, b = mean / var, 1.0 / var - 1.0 / prior_var
+    beta = expert_weights(var, prior_var, p.fusion)
+    if beta is not None:
+        a, b = beta * a, beta * b
+        if p.fusion != "gpoe":  # the gPoE's weights are normalised per block later
+            beta = None
     jitter = float(gps.jitter.max()) if gps.jitter.numel() else 0.0
-    return p.block_index(idx), mean / var, 1.0 / var - lam0, jitter, time.perf_counter() - t0
+    return p.block_index(idx), a, b, beta, jitter, time.perf_counter() - t0
 
 
 def _block_batch(p: ScanProblem, idx: np.ndarray, L0: torch.Tensor):
@@ -189,6 +220,12 @@ def _whole(sub: ScanProblem, fn, *args):
 def cell_increments(p: ScanProblem, executor=None) -> tuple[torch.Tensor, torch.Tensor]:
     """Independent prediction of every chunk, summed per block as BCM increments.
 
+    With ``p.fusion`` "bcm" every chunk is one expert; "rbcm" weighs each by β
+    (:func:`expert_weights`); "gpoe" first combines the scan's chunks of a block into
+    one prediction with weights β normalised to sum to one per cell, which the BCM then
+    fuses with earlier scans (the chunks of one scan share their region and are not
+    independent; successive scans are).
+
     Parameters
     ----------
     p : ScanProblem
@@ -198,9 +235,9 @@ def cell_increments(p: ScanProblem, executor=None) -> tuple[torch.Tensor, torch.
     Returns
     -------
     dxi : (K, m³) tensor
-        ``Σ_chunks μ/σ²`` per block of ``p.chunks.block_codes``.
+        ``Σ_chunks β μ/σ²`` per block of ``p.chunks.block_codes``.
     dlam : (K, m³) tensor
-        ``Σ_chunks (1/σ² − λ0)``.
+        ``Σ_chunks β (1/σ² − λ0)``.
     """
     K, Q = p.chunks.n_blocks, p.offsets.shape[0]
     dtype, dev = p.X.dtype, p.X.device
@@ -211,12 +248,21 @@ def cell_increments(p: ScanProblem, executor=None) -> tuple[torch.Tensor, torch.
     def nbytes(n: int) -> int:
         return item * (3 * n * n + 4 * n * Q + 4 * Q)
 
-    for blocks, a, b, jitter, seconds in _run_batches(p, nbytes, _cell_batch, executor=executor):
+    wsum = torch.zeros((K, Q), dtype=dtype, device=dev) if p.fusion == "gpoe" else None
+    batches = _run_batches(p, nbytes, _cell_batch, executor=executor)
+    for blocks, a, b, beta, jitter, seconds in batches:
         block = torch.as_tensor(blocks, device=dev)
         dxi.index_add_(0, block, a.to(dev))
         dlam.index_add_(0, block, b.to(dev))
+        if wsum is not None:
+            wsum.index_add_(0, block, beta.to(dev))
         p.jitter = max(p.jitter, jitter)
         p.seconds["predict"] += seconds
+    if wsum is not None:
+        # Cells no chunk knows anything about (Σβ = 0) keep the prior: no increment.
+        scale = torch.where(wsum > 0, 1.0 / wsum, torch.zeros_like(wsum))
+        dxi.mul_(scale)
+        dlam.mul_(scale)
     return dxi, dlam
 
 

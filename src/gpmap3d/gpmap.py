@@ -14,7 +14,6 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterable, Mapping
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -23,19 +22,21 @@ from . import blocks as _blocks
 from ._validation import (
     as_points,
     check_choice,
+    check_finite,
     check_int,
     check_positive,
     check_variance_threshold,
 )
 from .bcm import new_state
 from .blockmap import BlockMap
-from .blocks import BlockGrid
+from .blocks import CHUNKINGS, BlockGrid
 from .config import settings
 from .distributed import connect
-from .engine import ScanProblem
+from .engine import FUSIONS, ScanProblem
 from .exceptions import InputError, NotFittedError
 from .kernels import Hyperparameters, Kernel, make_kernel, thin_plate_radius
-from .occupancy import default_plsc, fit_plsc, plsc
+from .mapfiles import MapFiles
+from .occupancy import SelfCalibration, default_plsc, fit_plsc, plsc
 from .scans import Scan, training_data
 from .surface import marching_cubes_blocks
 from .types import CellTable, Mesh, Prediction, UpdateStats
@@ -47,7 +48,7 @@ logger = logging.getLogger(__name__)
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
-class GPMap:
+class GPMap(MapFiles):
     """Gaussian-process occupancy map and surface, updated scan by scan.
 
     Parameters
@@ -73,7 +74,17 @@ class GPMap:
     seed : int
         Seed of the random chunking.
     occupancy_alpha, occupancy_beta : float, optional
-        PLSC parameters; defaults from :func:`~gpmap3d.occupancy.default_plsc`.
+        PLSC parameters, fixed. If both are None (default) they are fitted to the cells
+        the scans label themselves (free before each hit, occupied just behind it;
+        :class:`~gpmap3d.occupancy.SelfCalibration`), kept up to date as scans arrive.
+    fusion : {"rbcm", "bcm", "gpoe"}, optional
+        How the chunks' predictions of a cell are fused (:data:`~gpmap3d.engine.FUSIONS`):
+        the robust BCM by default with cell updates (better calibrated on the bunny:
+        95% intervals hold 93% of the true distances, against 99.7% for the BCM), the
+        paper's BCM with block updates (the only one they support).
+    chunking : {"compact", "random"}
+        How an extended block above ``max_points_per_gp`` is split: into spatially
+        compact runs of its points (Morton order; default) or at random (the paper's).
     device : str
         Torch device, ``"cpu"`` (default) or ``"cuda"``.
     dtype : {"float64", "float32"}
@@ -111,6 +122,8 @@ class GPMap:
         update: str = "cell",
         seed: int = 0,
         *,
+        fusion: str | None = None,
+        chunking: str = "compact",
         occupancy_alpha: float | None = None,
         occupancy_beta: float | None = None,
         device: str = "cpu",
@@ -125,12 +138,22 @@ class GPMap:
             None if max_points_per_gp is None else check_int(max_points_per_gp, "max_points_per_gp")
         )
         self.update_mode = check_choice(update, "update", ("cell", "block"))
+        if fusion is None:
+            fusion = "rbcm" if self.update_mode == "cell" else "bcm"
+        self.fusion = check_choice(fusion, "fusion", FUSIONS)
+        if self.update_mode == "block" and self.fusion != "bcm":
+            raise InputError(
+                f"fusion={fusion!r} needs update='cell'; block updates fuse by the BCM "
+                "(Kim & Kim 2014, Eqs. 17-18)"
+            )
+        self.chunking = check_choice(chunking, "chunking", CHUNKINGS)
         self.seed = check_int(seed, "seed", minimum=0)
+        self._auto_plsc = occupancy_alpha is None and occupancy_beta is None
         a0, b0 = default_plsc(self.grid.resolution)
-        self.occupancy_alpha = (
-            a0 if occupancy_alpha is None else check_positive(occupancy_alpha, "occupancy_alpha")
+        self._plsc = (
+            a0 if occupancy_alpha is None else check_positive(occupancy_alpha, "occupancy_alpha"),
+            b0 if occupancy_beta is None else check_finite(occupancy_beta, "occupancy_beta"),
         )
-        self.occupancy_beta = b0 if occupancy_beta is None else float(occupancy_beta)
         self.dtype = _DTYPES[check_choice(dtype, "dtype", tuple(_DTYPES))]
         try:
             self.device = torch.device(device)
@@ -240,6 +263,8 @@ class GPMap:
         )
         self._blocks = BlockMap(self.grid, state)
         self.last_update_: UpdateStats | None = None
+        self.calibration = SelfCalibration(self.resolution, seed=self.seed)
+        self._plsc_stale = self._auto_plsc
         return self
 
     def update(self, points, origin) -> GPMap:
@@ -272,18 +297,26 @@ class GPMap:
         # 2. Blocks: each point joins the extended blocks of its block's 27 neighbours.
         targets, members = _blocks.extended_members(grid.blocks_of_cells(grid.cells_of(X)))
         # 3. Chunks: extended blocks above max_points_per_gp are split at random.
-        chunks = _blocks.make_chunks(targets, members, self.max_points_per_gp, self._rng)
+        cells = grid.cells_of(X) if self.chunking == "compact" else None
+        chunks = _blocks.make_chunks(
+            targets, members, self.max_points_per_gp, self._rng, point_cells=cells
+        )
         # 4. Local GPs: each chunk predicts its block's cells, in batches; the state picks
         #    independent (cell) or dependent (block) prediction. Cell increments are all
         #    computed here, before the map changes; block ones as step 5 consumes them.
-        problem = ScanProblem.of_scan(X, y, chunks, grid, self._offsets, self.kernel, self._theta)
+        problem = ScanProblem.of_scan(
+            X, y, chunks, grid, self._offsets, self.kernel, self._theta, self.fusion
+        )
         increments = self._blocks.state.increments(problem, self.executor)
         # 5. BCM fusion: new blocks start at the prior; each chunk is one expert.
         t0 = time.perf_counter()
         rows, n_new = self._blocks.insert(chunks.block_codes)
         update_seconds = time.perf_counter() - t0
         update_seconds += self._blocks.state.fuse(rows, increments)
-        # 6. Stats.
+        # 6. Occupancy calibration samples (free before each hit, occupied just behind).
+        self.calibration.add(scan.points, scan.origins)
+        self._plsc_stale = self._auto_plsc
+        # 7. Stats.
         self._n_updates += 1
         self.last_update_ = UpdateStats(
             scan=self._n_updates - 1,
@@ -337,10 +370,29 @@ class GPMap:
         """Alias of :meth:`predict`."""
         return self.predict(xyz)
 
+    @property
+    def occupancy_alpha(self) -> float:
+        """PLSC α (1/m): fixed, or fitted to the scans' own labels (see the constructor)."""
+        return self._plsc_params()[0]
+
+    @property
+    def occupancy_beta(self) -> float:
+        """PLSC β."""
+        return self._plsc_params()[1]
+
+    def _plsc_params(self) -> tuple[float, float]:
+        # Refit lazily: once per change of the map, at the first occupancy query.
+        if self._plsc_stale and len(self.calibration.xyz):
+            mean, var = self.predict(self.calibration.xyz)
+            a0, b0 = default_plsc(self.resolution)
+            self._plsc = self.calibration.fit(mean, var, a0, b0, self.prior_variance)
+        self._plsc_stale = False
+        return self._plsc
+
     def occupancy(self, xyz) -> np.ndarray:
         """Occupancy probability (M,) in [0, 1] of the cell containing each point (PLSC)."""
         mean, var = self.predict(xyz)
-        return plsc(mean, var, self.occupancy_alpha, self.occupancy_beta)
+        return plsc(mean, var, *self._plsc_params(), prior_var=self.prior_variance)
 
     def cells(self) -> CellTable:
         """Centres, means and variances of all predicted cells."""
@@ -363,8 +415,13 @@ class GPMap:
         return marching_cubes_blocks(self.grid, self.block_keys, mean, var, **options)
 
     def surface_variance(self) -> float:
-        """Default variance threshold of :meth:`mesh`: ``surface_variance_ratio`` × prior."""
-        return settings.surface_variance_ratio * self.prior_variance
+        """Default variance threshold of :meth:`mesh`, m²: ``surface_variance_ratio`` × prior,
+        or less, so that the mesh ends where the field's standard deviation exceeds
+        ``surface_std_cells`` cells (:data:`~gpmap3d.config.settings`). Such places give
+        the ghost pieces of a mesh: far from the data the mean returns to the prior mean
+        0, the surface level."""
+        by_cells = (settings.surface_std_cells * self.resolution) ** 2
+        return min(settings.surface_variance_ratio * self.prior_variance, by_cells)
 
     def unknown_variance(self) -> float:
         """Variance above which a cell is unknown: ``unknown_variance_ratio`` × prior."""
@@ -377,7 +434,7 @@ class GPMap:
         c = self.cells()
         keep = c.var < self.unknown_variance()
         c = CellTable(c.xyz[keep], c.mean[keep], c.var[keep])
-        return c, plsc(c.mean, c.var, self.occupancy_alpha, self.occupancy_beta)
+        return c, plsc(c.mean, c.var, *self._plsc_params(), prior_var=self.prior_variance)
 
     def block_information(self, key) -> tuple[np.ndarray, np.ndarray]:
         """Information vector ξ (m³,) and matrix Λ (m³, m³) of one block (``update="block"``)."""
@@ -421,75 +478,12 @@ class GPMap:
 
     def fit_occupancy(self, xyz, labels) -> tuple[float, float]:
         """Fit the PLSC parameters α, β to labelled points (1 = occupied) by maximum
-        likelihood (:func:`~gpmap3d.occupancy.fit_plsc`); returns the new values."""
+        likelihood (:func:`~gpmap3d.occupancy.fit_plsc`) and keep them fixed from now on;
+        returns the new values."""
         mean, var = self.predict(xyz)
-        self.occupancy_alpha, self.occupancy_beta = fit_plsc(
-            mean, var, labels, alpha0=self.occupancy_alpha, beta0=self.occupancy_beta
+        alpha0, beta0 = self._plsc_params()
+        self._plsc = fit_plsc(
+            mean, var, labels, alpha0=alpha0, beta0=beta0, prior_var=self.prior_variance
         )
-        return self.occupancy_alpha, self.occupancy_beta
-
-    # ------------------------------------------------------------------ memory and files
-    def crop(self, lo, hi, *, spill=None) -> int:
-        """Keep only the blocks that overlap the box ``[lo, hi]`` (corners, metres); drop the
-        rest, or first ``spill`` them to a map file of their own (:meth:`save` format,
-        loadable for queries and exports). Returns the number of blocks dropped.
-
-        The memory policy: a map stores only predicted blocks, so it grows with the
-        observed volume, not the bounding box; ``crop`` bounds it to a region of interest
-        (e.g. around a robot). Later scans may predict dropped blocks again, from the prior.
-        """
-        keep = self._blocks.overlapping(lo, hi)
-        if keep.all():  # an empty map too
-            return 0
-        drop = np.flatnonzero(~keep)
-        if spill is not None:
-            from .io.mapfile import save_map
-
-            save_map(self, spill, rows=drop)
-        self._blocks = self._blocks.take(np.flatnonzero(keep))
-        return len(drop)
-
-    def save(self, path) -> Path:
-        """Write the map to ``path`` atomically (:func:`gpmap3d.io.mapfile.save_map`): its
-        parameters, chunking generator and BCM state, so that :meth:`load` and more updates
-        give the same map as an unbroken run. Raises InputError for a missing or read-only
-        directory (the previous file is kept) or a kernel that is not a spec string."""
-        from .io.mapfile import save_map
-
-        return save_map(self, path)
-
-    @classmethod
-    def load(cls, path, *, device: str = "cpu", executor=None) -> GPMap:
-        """Read a map written by :meth:`save` (:func:`gpmap3d.io.mapfile.load_map`);
-        ``device`` and ``executor`` as in the constructor. Raises FileFormatError for a
-        missing, truncated, corrupted, foreign, newer or inconsistent file (never a
-        partial map)."""
-        from .io.mapfile import load_map
-
-        return load_map(path, cls, device=device, executor=executor)
-
-    def export_octomap(self, path) -> Path:
-        """Write the occupancy of the :meth:`known_cells` as an OctoMap ``.ot`` (each cell's
-        probability, as log-odds) or ``.bt`` (occupied / free) file; unknown cells are
-        left out, so OctoMap (``OcTree.read`` / ``readBinary``, octovis) sees them as
-        unknown."""
-        from .io.export import write_octomap
-
-        cells, p = self.known_cells()
-        return write_octomap(path, cells.xyz, p, self.resolution)
-
-    def export_mesh(self, path, **mesh_options) -> Path:
-        """Write :meth:`mesh` to ``.ply`` (with a ``variance`` vertex property) or ``.obj``."""
-        from .io.export import write_mesh
-
-        return write_mesh(path, self.mesh(**mesh_options))
-
-    def export_cells(self, path, *, occupied_only: bool = True) -> Path:
-        """Write cells as a ``.ply`` or ``.pcd`` point cloud with occupancy and variance: by
-        default only the occupied ones (p > 0.5 and variance at most
-        :meth:`surface_variance`, as in the pictures), else every known cell."""
-        from .io.export import write_cells
-
-        cells, p = self.known_cells()
-        keep = (p > 0.5) & (cells.var <= self.surface_variance()) if occupied_only else slice(None)
-        return write_cells(path, cells.xyz[keep], p[keep], cells.var[keep])
+        self._auto_plsc = self._plsc_stale = False
+        return self._plsc

@@ -54,7 +54,9 @@ def assert_close(got, want, rtol=1e-8):
 @DEVICES
 def test_one_scan_equals_exact_gp_per_block(small_scans, device):
     points, origin = small_scans[0]
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, device=device)
+    m = GPMap(
+        RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, device=device, fusion="bcm"
+    )
     stats = m.update(points, origin).last_update_
     assert stats.n_chunks == stats.n_blocks == m.n_blocks and stats.jitter == 0
     for key in some_keys(m):
@@ -68,7 +70,9 @@ def test_one_scan_equals_exact_gp_per_block(small_scans, device):
 @DEVICES
 def test_two_scans_equal_closed_form_cell_bcm(small_scans, device):
     (p1, o1), (p2, o2) = small_scans[:2]
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, device=device)
+    m = GPMap(
+        RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, device=device, fusion="bcm"
+    )
     m.update(p1, o1)
     m.update(p2, o2)
     lam0 = 1 / HP["sigma_f"] ** 2
@@ -123,7 +127,17 @@ def test_chunked_blocks_equal_bcm_of_chunk_gps(small_scans, device):
     """With a cap, each block fuses its random chunks as separate experts (same seeded split)."""
     points, origin = small_scans[0]
     cap = 40
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=cap, gap=GAP, seed=7, device=device)
+    m = GPMap(
+        RES,
+        BS,
+        hyperparameters=HP,
+        max_points_per_gp=cap,
+        gap=GAP,
+        seed=7,
+        device=device,
+        fusion="bcm",
+        chunking="random",
+    )
     stats = m.update(points, origin).last_update_
     assert stats.n_chunks > stats.n_blocks and stats.max_chunk <= cap
     # Reproduce the map's split with the same seeded generator.
@@ -153,7 +167,7 @@ def test_single_block_with_all_data_equals_batch_gp():
     d = rng.normal(size=(150, 3))
     pts = centre + 0.9 * BS * d / np.linalg.norm(d, axis=1, keepdims=True)  # a sphere of r=1.8 cm
     origin = centre + np.array([0.5, 0.0, 0.0])
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP)
+    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm")
     m.update(pts, origin)
     X, y = training_points(pts, origin, GAP)
     assert len(extended_block_points(X, key, BS, RES)) == len(X)
@@ -168,10 +182,10 @@ def test_single_block_with_all_data_equals_batch_gp():
     max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 def test_cell_fusion_does_not_depend_on_scan_order(small_scans, order, seed):
-    ref = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP)
+    ref = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm")
     for p, o in small_scans:
         ref.update(p, o)
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, seed=seed)
+    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, seed=seed, fusion="bcm")
     for i in order:
         m.update(*small_scans[i])
     xyz = np.random.default_rng(seed).uniform(-0.1, 0.1, (2000, 3))
@@ -203,7 +217,8 @@ def test_query_returns_the_containing_cell(mapped, mapped_table, pts):
     np.testing.assert_array_equal(a.mean, want_mean)
     np.testing.assert_array_equal(a.var, want_var)
     alpha, beta = mapped.occupancy_alpha, mapped.occupancy_beta
-    plsc = norm.cdf((alpha * want_mean + beta) / np.sqrt(1 + alpha**2 * want_var))
+    w = np.clip(1 - want_var / HP["sigma_f"] ** 2, 0, 1)  # β fades to 0 at the prior
+    plsc = norm.cdf((alpha * want_mean + beta * w) / np.sqrt(1 + alpha**2 * want_var))
     np.testing.assert_allclose(mapped.occupancy(xyz), plsc, rtol=1e-12, atol=1e-300)
 
 
@@ -239,10 +254,12 @@ def test_occupancy_inside_outside(mapped, scene):
     xyz = rng.uniform(-0.1, 0.1, (20000, 3))
     sd = scene.signed_distance(xyz)
     _, var = mapped.query(xyz)
-    known = var < mapped.surface_variance()
+    known = var < 0.1 * mapped.prior_variance  # confident cells
     p = mapped.occupancy(xyz)
-    inside, outside = known & (sd > RES), known & (sd < -RES)
-    assert inside.sum() > 100 and outside.sum() > 100
+    # The labels put the boundary half a cell out (sd ≥ −res/2 is occupied), as the
+    # self-calibration learns it; a cell two cells out is free.
+    inside, outside = known & (sd > RES), known & (sd < -2 * RES)
+    assert inside.sum() > 100 and outside.sum() > 50
     assert np.mean(p[inside] > 0.5) > 0.95
     assert np.mean(p[outside] < 0.5) > 0.95
 
@@ -269,7 +286,7 @@ def test_fit_occupancy_improves_likelihood(mapped, scene):
 
 def test_block_mode_single_chunk_equals_cell_mode(small_scans):
     p, o = small_scans[0]
-    a = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP)
+    a = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm")
     b = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, update="block")
     a.update(p, o)
     b.update(p, o)
@@ -323,7 +340,15 @@ def test_thinplate_with_long_radius_maps(small_scans):
     each block equals the exact GP with k = σ_f² (2r³ − 3Rr² + R³) / R³."""
     hp = {**HP, "ell_s": 0.11}
     points, origin = small_scans[0]
-    m = GPMap(RES, BS, kernel="thinplate", hyperparameters=hp, max_points_per_gp=None, gap=GAP)
+    m = GPMap(
+        RES,
+        BS,
+        kernel="thinplate",
+        hyperparameters=hp,
+        max_points_per_gp=None,
+        gap=GAP,
+        fusion="bcm",
+    )
     m.update(points, origin)
     X, y = training_points(points, origin, GAP)
     for key in some_keys(m, 4):

@@ -375,10 +375,20 @@ class GPMap(MapFiles):
         """PLSC α (1/m): fixed, or fitted to the scans' own labels (see the constructor)."""
         return self._plsc_params()[0]
 
+    @occupancy_alpha.setter
+    def occupancy_alpha(self, value: float) -> None:
+        self._plsc = (check_positive(value, "occupancy_alpha"), self._plsc_params()[1])
+        self._auto_plsc = self._plsc_stale = False
+
     @property
     def occupancy_beta(self) -> float:
-        """PLSC β."""
+        """PLSC β; setting either parameter fixes both (no more self-calibration)."""
         return self._plsc_params()[1]
+
+    @occupancy_beta.setter
+    def occupancy_beta(self, value: float) -> None:
+        self._plsc = (self._plsc_params()[0], check_finite(value, "occupancy_beta"))
+        self._auto_plsc = self._plsc_stale = False
 
     def _plsc_params(self) -> tuple[float, float]:
         # Refit lazily: once per change of the map, at the first occupancy query.

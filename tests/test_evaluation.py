@@ -81,3 +81,21 @@ def test_surface_scores_partial_and_empty(sphere):
     assert s.precision[0.001] == 1.0 and s.recall[0.001] == pytest.approx(0.5, abs=0.03)
     e = ev.surface_scores(np.zeros((0, 3)), np.zeros((0, 3), int), V, F)
     assert e.accuracy == float("inf") and e.fscore[0.002] == 0.0
+
+
+def test_surface_medians_of_an_offset_part(sphere):
+    """70% of the sphere's area (z > -0.02 m) pushed out by 2 mm, the rest in place: the
+    median sample lies on the moved part, 2 mm from the reference; the mean is smaller."""
+    V, F = sphere
+    moved = V.copy()
+    moved[V[:, 2] > -0.02] *= 0.052 / 0.05
+    s = ev.surface_scores(moved, F, V, F, n_samples=20000)
+    assert s.accuracy_median == pytest.approx(0.002, abs=5e-5)
+    assert s.accuracy < 0.0018
+    d = ev.point_mesh_distance(ev.sample_surface(moved, F, 20000, 0), V, F)
+    assert s.accuracy == pytest.approx(d.mean())
+    assert s.accuracy_median == pytest.approx(np.median(d))
+    e = ev.point_mesh_distance(ev.sample_surface(V, F, 20000, 1), moved, F)
+    assert s.completeness_median == pytest.approx(np.median(e))
+    empty = ev.surface_scores(np.zeros((0, 3)), np.zeros((0, 3), int), V, F)
+    assert empty.accuracy_median == empty.completeness_median == float("inf")

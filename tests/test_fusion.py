@@ -193,3 +193,26 @@ def test_mesh_threshold_follows_the_field_std_in_cells():
     )
     assert m.surface_variance() == pytest.approx(want)
     assert m.surface_variance() < settings.surface_variance_ratio * HP["sigma_f"] ** 2
+
+
+def test_self_calibration_survives_save_and_load(small_scans, tmp_path):
+    """Saved mid-run and resumed, the map calibrates exactly as an unbroken run."""
+    whole = GPMap(RES, BS, hyperparameters=HP, gap=GAP)
+    part = GPMap(RES, BS, hyperparameters=HP, gap=GAP)
+    for p, o in small_scans[:2]:
+        whole.update(p, o)
+        part.update(p, o)
+    part.occupancy([[0.0, 0.0, 0.0]])  # fitted before saving: the fit is saved too
+    part = GPMap.load(part.save(tmp_path / "m.gpmap"))
+    np.testing.assert_array_equal(part.calibration.xyz, whole.calibration.xyz)
+    for m in (whole, part):
+        m.update(*small_scans[2])
+    assert (part.occupancy_alpha, part.occupancy_beta) == (
+        whole.occupancy_alpha,
+        whole.occupancy_beta,
+    )
+    np.testing.assert_array_equal(part.calibration.occupied, whole.calibration.occupied)
+    fixed = GPMap(RES, BS, hyperparameters=HP, gap=GAP, occupancy_alpha=300.0)
+    fixed.update(*small_scans[0])
+    again = GPMap.load(fixed.save(tmp_path / "f.gpmap"))
+    assert (again.occupancy_alpha, again.occupancy_beta) == (300.0, 0.0)

@@ -53,8 +53,10 @@ def test_load_la3dm(world, origin7):
 @pytest.mark.skipif(not LA3DM.is_dir(), reason=f"the la3dm data is not at {LA3DM}")
 def test_run_la3dm_scores_equal_an_independent_computation(tmp_path):
     """One scan mapped, one held out, no Dask: the reported scores are scikit-learn's on
-    labels and probabilities recomputed here (GP map rebuilt with the reported
-    hyperparameters and its PLSC written out with SciPy; OctoMap built with pyoctomap)."""
+    labels and probabilities recomputed here (GP map rebuilt at the library's defaults
+    with the reported hyperparameters, the calibrated PLSC written out with SciPy;
+    OctoMap built with pyoctomap); the coverage bounds are recomputed from the cell
+    centres of the held-out hits."""
     pyoctomap = pytest.importorskip("pyoctomap", reason="run_la3dm needs the 'octomap' extra")
     from sklearn.metrics import accuracy_score, brier_score_loss, f1_score, roc_auc_score
 
@@ -97,21 +99,32 @@ def test_run_la3dm_scores_equal_an_independent_computation(tmp_path):
             assert reported[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
 
     m = GPMap(
-        cfg.resolution,
-        cfg.block_size,
+        resolution=cfg.resolution,
+        block_size=cfg.block_size,
         hyperparameters=r["hyperparameters"],
         gap=cfg.gap,
-        max_points_per_gp=cfg.max_points_per_gp,
-        seed=cfg.seed,
     ).update(mapped.points[near], mapped.origins[near])
+    check(r["scores"]["gp_cell"], scores(m.occupancy(xyz)))
     mean, var = m.predict(xyz)
-    for key, (a, b) in (
-        ("gp_cell", r["plsc"]["default"]),
-        ("gp_cell_calibrated", r["plsc"]["calibrated"]),
-    ):
-        p = scipy.stats.norm.cdf((a * mean + b) / np.sqrt(1 + a**2 * var))
-        check(r["scores"][key], scores(p))
-    assert r["plsc"]["default"] == [10 / cfg.resolution, 0.0]
+    a, b = r["plsc"]["calibrated"]
+    w = np.clip(1 - var / m.prior_variance, 0, 1)  # β scaled by the explained variance
+    check(
+        r["scores"]["gp_cell_calibrated"],
+        scores(scipy.stats.norm.cdf((a * mean + b * w) / np.sqrt(1 + a**2 * var))),
+    )
+
+    # Coverage bounds at the held-out hits: the truth at a cell centre is within ±d of 0.
+    hits = xyz[y == 1]
+    d = np.linalg.norm(hits - (np.floor(hits / cfg.resolution) + 0.5) * cfg.resolution, axis=1)
+    hm, hv = m.predict(hits)
+    seen = hv < m.unknown_variance()
+    half = scipy.stats.norm.ppf(0.975) * np.sqrt(hv[seen])
+    lo, hi = hm[seen] - half, hm[seen] + half
+    u = r["uncertainty"]["gp_cell"]
+    assert (u["hits"], u["n_cells"]) == (len(hits), seen.sum())
+    assert u["lower"] == pytest.approx(np.mean((lo <= -d[seen]) & (d[seen] <= hi)))
+    assert u["upper"] == pytest.approx(np.mean((lo <= d[seen]) & (-d[seen] <= hi)))
+    assert u["max_offset"] <= np.sqrt(3) / 2 * cfg.resolution
 
     tree = pyoctomap.OcTree(cfg.resolution)  # every hit, rays truncated at max_range
     for o in np.unique(mapped.origins, axis=0):
@@ -127,13 +140,14 @@ def test_run_la3dm_scores_equal_an_independent_computation(tmp_path):
 
     report = (tmp_path / "report.md").read_text(encoding="utf-8")
     assert json.loads((tmp_path / "results.json").read_text())["scores"] == r["scores"]
-    for name, key in (("OctoMap", "octomap"), ("GP map, cell updates (default PLSC)", "gp_cell")):
+    for name, key in (("OctoMap", "octomap"), ("GP map, library defaults", "gp_cell")):
         s = r["scores"][key]
         row = (
             f"| {name} | {s['auc']:.3f} | {s['accuracy']:.3f} | {s['f1']:.3f} | {s['brier']:.3f} |"
         )
         assert row in report
     assert "time, 1 scans (s)" in report and "Dask" not in report
+    assert "no Poisson peer here" in report
 
 
 def test_mapped_and_heldout_scans_are_checked(tmp_path):

@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 
+from ._validation import check_executor
 from .config import settings
 from .exceptions import InputError, MissingDependencyError
 
@@ -26,7 +27,7 @@ def connect(executor):
     Parameters
     ----------
     executor : dask.distributed.Client, str or None
-        A client (anything with ``submit``), or an address such as
+        A client (a ``dask.distributed.Client``), or an address such as
         ``"tcp://host:8786"``, connected with a wait of at most
         ``config.settings.dask_timeout`` seconds.
 
@@ -38,11 +39,7 @@ def connect(executor):
         For an address without Dask installed.
     """
     if executor is None or not isinstance(executor, str):
-        if executor is not None and not hasattr(executor, "submit"):
-            raise InputError(
-                f"`executor` must be a dask.distributed.Client or an address, not {executor!r}"
-            )
-        return executor
+        return check_executor(executor)
     try:
         from distributed import Client
     except ImportError as exc:

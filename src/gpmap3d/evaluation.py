@@ -9,7 +9,14 @@
   cell, p = 0.5, is not called occupied).
 - **Surface**: area-weighted samples of both meshes, exact point-to-triangle distances
   to the other mesh; accuracy (predicted → reference), completeness (reference →
-  predicted), Chamfer-L1 (their mean), and precision / recall / F-score at thresholds.
+  predicted), their medians, Chamfer-L1 (the mean of the two means), and precision /
+  recall / F-score at thresholds.
+- **Uncertainty**: on the cells the map has observed (variance below its unknown
+  threshold), the fraction of true signed distances inside the map's central predictive
+  intervals (50%, 90%, 95%: an honest map holds about those fractions) and the negative
+  log predictive density of the truth under N(mean, var). Where the truth is known
+  only to lie in a range (e.g. a held-out hit seen from a larger cell's centre), bounds
+  on the coverage.
 """
 
 from __future__ import annotations
@@ -23,9 +30,12 @@ from .exceptions import InputError, MissingDependencyError
 
 __all__ = [
     "BandCells",
+    "CoverageBounds",
     "OccupancyScores",
     "SurfaceScores",
+    "UncertaintyScores",
     "band_cells",
+    "coverage_bounds",
     "lattice_cells",
     "occupancy_scores",
     "point_mesh_distance",
@@ -33,6 +43,7 @@ __all__ = [
     "sample_surface",
     "signed_distance",
     "surface_scores",
+    "uncertainty_scores",
 ]
 
 
@@ -186,11 +197,16 @@ def roc_curve(p, labels) -> tuple[np.ndarray, np.ndarray]:
 class SurfaceScores:
     """Distances between a predicted and a reference surface, metres.
 
-    ``fscore``, ``precision`` and ``recall`` map each threshold (metres) to a value.
+    ``accuracy`` and ``accuracy_median`` are the mean and median distance from samples
+    of the prediction to the reference, ``completeness`` and ``completeness_median``
+    the same from the reference to the prediction. ``fscore``, ``precision`` and
+    ``recall`` map each threshold (metres) to a value.
     """
 
     accuracy: float
     completeness: float
+    accuracy_median: float
+    completeness_median: float
     chamfer_l1: float
     precision: dict
     recall: dict
@@ -238,7 +254,7 @@ def surface_scores(
     if len(pred_faces) == 0:
         inf = float("inf")
         zero = {t: 0.0 for t in thresholds}
-        return SurfaceScores(inf, inf, inf, zero, zero, zero, 0)
+        return SurfaceScores(inf, inf, inf, inf, inf, zero, zero, zero, 0)
     pred_V, pred_F = _mesh_arrays(pred_vertices, pred_faces)
     d_pred = point_mesh_distance(sample_surface(pred_V, pred_F, n_samples, seed), ref_V, ref_F)
     d_ref = point_mesh_distance(sample_surface(ref_V, ref_F, n_samples, seed + 1), pred_V, pred_F)
@@ -253,4 +269,177 @@ def surface_scores(
         for t in thresholds
     }
     acc, comp = float(d_pred.mean()), float(d_ref.mean())
-    return SurfaceScores(acc, comp, 0.5 * (acc + comp), precision, recall, fscore, n_samples)
+    medians = float(np.median(d_pred)), float(np.median(d_ref))
+    return SurfaceScores(
+        acc, comp, *medians, 0.5 * (acc + comp), precision, recall, fscore, n_samples
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class UncertaintyScores:
+    """How honest a map's signed-distance posterior is, on the cells it has observed.
+
+    Attributes
+    ----------
+    coverage50, coverage90, coverage95 : float
+        Fraction of the true signed distances inside the central 50%, 90% and 95%
+        predictive intervals ``mean ± z σ``. A calibrated posterior gives about 0.50,
+        0.90 and 0.95; more means intervals too wide, less too narrow.
+    nlpd : float
+        Mean negative log predictive density of the truth under N(mean, var), nats,
+        with the signed distance in metres (so it depends on the unit; lower is better).
+    std_median : float
+        Median predictive standard deviation σ, metres (the intervals' sharpness).
+    error_median : float
+        Median absolute error ``|mean - truth|``, metres.
+    n_cells : int
+        Observed cells scored.
+    observed_fraction : float
+        Of all the cells given, the fraction that are observed (variance below the
+        unknown threshold).
+    """
+
+    coverage50: float
+    coverage90: float
+    coverage95: float
+    nlpd: float
+    std_median: float
+    error_median: float
+    n_cells: int
+    observed_fraction: float
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _interval_coverage(err: np.ndarray, std: np.ndarray, level: float) -> float:
+    """Fraction of ``|err| <= z std`` with ``z`` the central ``level`` quantile of N(0, 1)."""
+    from scipy.special import ndtri
+
+    return float(np.mean(np.abs(err) <= ndtri(0.5 + level / 2) * std))
+
+
+def uncertainty_scores(
+    mean, var, sd, *, unknown_variance: float | None = None
+) -> UncertaintyScores:
+    """Interval coverage and NLPD of a signed-distance posterior against the truth.
+
+    Parameters
+    ----------
+    mean, var : (C,) array_like
+        The map's posterior mean (metres, positive inside) and variance (m²) of each
+        cell, e.g. ``GPMap.predict(band.xyz)``.
+    sd : (C,) array_like
+        True signed distance of each cell, metres, positive inside (e.g. ``band.sd``).
+    unknown_variance : float, optional
+        Cells whose variance is not below this (m²) are unobserved and left out, e.g.
+        ``GPMap.unknown_variance()``; None scores every cell.
+
+    Returns
+    -------
+    UncertaintyScores
+        With NaN scores and ``n_cells = 0`` when no cell is observed.
+    """
+    mean, var, sd = (np.asarray(a, dtype=np.float64) for a in (mean, var, sd))
+    if mean.ndim != 1 or mean.shape != var.shape or mean.shape != sd.shape or not len(mean):
+        raise InputError(
+            f"`mean`, `var` and `sd` must be 1-D of equal, non-zero length, got "
+            f"{mean.shape}, {var.shape}, {sd.shape}"
+        )
+    if not (np.isfinite(mean).all() and np.isfinite(sd).all() and np.isfinite(var).all()):
+        raise InputError("`mean`, `var` and `sd` must be finite")
+    if not np.all(var > 0):
+        raise InputError("`var` must be positive")
+    keep = np.ones(len(var), bool)
+    if unknown_variance is not None:
+        keep = var < check_positive(unknown_variance, "unknown_variance")
+    n = int(keep.sum())
+    if n == 0:
+        nan = float("nan")
+        return UncertaintyScores(nan, nan, nan, nan, nan, nan, 0, 0.0)
+    err, v = sd[keep] - mean[keep], var[keep]
+    std = np.sqrt(v)
+    nlpd = float(np.mean(0.5 * np.log(2 * np.pi * v) + 0.5 * err**2 / v))
+    return UncertaintyScores(
+        coverage50=_interval_coverage(err, std, 0.50),
+        coverage90=_interval_coverage(err, std, 0.90),
+        coverage95=_interval_coverage(err, std, 0.95),
+        nlpd=nlpd,
+        std_median=float(np.median(std)),
+        error_median=float(np.median(np.abs(err))),
+        n_cells=n,
+        observed_fraction=n / len(var),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class CoverageBounds:
+    """Bounds on a central interval's coverage when each truth is known only to a range.
+
+    Attributes
+    ----------
+    level : float
+        The interval, e.g. 0.95 for ``mean ± 1.96 σ``.
+    lower : float
+        Fraction of observed cells whose interval holds the whole truth range: covered
+        whatever the truth in the range is.
+    upper : float
+        Fraction whose interval meets the truth range: covered for some truth in it.
+    n_cells : int
+        Observed cells scored.
+    observed_fraction : float
+        Of all the cells given, the fraction that are observed.
+    """
+
+    level: float
+    lower: float
+    upper: float
+    n_cells: int
+    observed_fraction: float
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def coverage_bounds(
+    mean, var, truth_lo, truth_hi, *, level: float = 0.95, unknown_variance: float | None = None
+) -> CoverageBounds:
+    """Bounds on the coverage of the central ``level`` interval, truths in ``[lo, hi]``.
+
+    Parameters
+    ----------
+    mean, var : (C,) array_like
+        Posterior mean (metres) and variance (m²) of each cell.
+    truth_lo, truth_hi : (C,) array_like
+        Each cell's true signed distance lies in ``[truth_lo, truth_hi]``, metres.
+    level : float
+        Probability of the central interval, in (0, 1).
+    unknown_variance : float, optional
+        Cells whose variance is not below this are left out (see
+        :func:`uncertainty_scores`).
+
+    Returns
+    -------
+    CoverageBounds
+        NaN bounds and ``n_cells = 0`` when no cell is observed.
+    """
+    from scipy.special import ndtri
+
+    mean, var, lo, hi = (np.asarray(a, dtype=np.float64) for a in (mean, var, truth_lo, truth_hi))
+    if mean.ndim != 1 or not len(mean) or any(a.shape != mean.shape for a in (var, lo, hi)):
+        raise InputError("`mean`, `var`, `truth_lo` and `truth_hi` must be 1-D of equal length")
+    if not np.all(var > 0) or not np.all(lo <= hi):
+        raise InputError("`var` must be positive and `truth_lo` <= `truth_hi`")
+    if not 0.0 < level < 1.0:
+        raise InputError(f"`level` must lie in (0, 1), got {level}")
+    keep = np.ones(len(var), bool)
+    if unknown_variance is not None:
+        keep = var < check_positive(unknown_variance, "unknown_variance")
+    n = int(keep.sum())
+    if n == 0:
+        return CoverageBounds(level, float("nan"), float("nan"), 0, 0.0)
+    half = ndtri(0.5 + level / 2) * np.sqrt(var[keep])
+    a, b = mean[keep] - half, mean[keep] + half
+    lower = float(np.mean((a <= lo[keep]) & (hi[keep] <= b)))
+    upper = float(np.mean((a <= hi[keep]) & (lo[keep] <= b)))
+    return CoverageBounds(level, lower, upper, n, n / len(var))

@@ -22,6 +22,7 @@ from . import blocks as _blocks
 from ._validation import (
     as_points,
     check_choice,
+    check_device,
     check_finite,
     check_int,
     check_positive,
@@ -155,12 +156,7 @@ class GPMap(MapFiles):
             b0 if occupancy_beta is None else check_finite(occupancy_beta, "occupancy_beta"),
         )
         self.dtype = _DTYPES[check_choice(dtype, "dtype", tuple(_DTYPES))]
-        try:
-            self.device = torch.device(device)
-        except (RuntimeError, TypeError) as exc:
-            raise InputError(f"invalid `device` {device!r}: {exc}") from None
-        if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise InputError("`device` is 'cuda' but torch reports no CUDA device")
+        self.device = check_device(device)
         self._check_support()
         self.executor = connect(executor)
         self.reset()

@@ -211,3 +211,18 @@ class SelfCalibration:
         if self.occupied.all() or not self.occupied.any():
             return alpha0, beta0
         return fit_plsc(mean, var, self.occupied, alpha0=alpha0, beta0=beta0, prior_var=prior_var)
+
+    def header(self) -> dict:
+        """JSON-serialisable counters and generator state (for map files)."""
+        return {
+            "n_seen": int(self.n_seen),
+            "n_samples": len(self.xyz),
+            "rng_state": self.rng.bit_generator.state,
+        }
+
+    def restore(self, header: dict, xyz: np.ndarray, occupied: np.ndarray) -> None:
+        """Set the state written as :meth:`header` and the arrays ``xyz``, ``occupied``."""
+        self.n_seen = int(header["n_seen"])
+        self.rng.bit_generator.state = header["rng_state"]
+        self.xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+        self.occupied = np.asarray(occupied) > 0.5

@@ -22,7 +22,7 @@ from .._version import __version__
 from ..exceptions import GPMapError
 from . import bunny, cluster, config, demo, export, la3dm, reconstruct, study
 from . import map as map_
-from .options import EPILOG
+from .options import EPILOG, OneLineParser
 
 __all__ = ["main", "parser"]
 
@@ -43,7 +43,7 @@ COMMANDS = {
 
 def parser() -> argparse.ArgumentParser:
     """The argument parser of ``gpmap3d`` with all its sub-commands."""
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="gpmap3d",
         description="Gaussian-process 3-D maps from range scans: occupancy, mesh and variance.",
         epilog=EPILOG,
@@ -56,11 +56,29 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _error(text: str) -> None:
+    """One line on stderr: ``gpmap3d: error: TEXT`` (newlines in TEXT become spaces)."""
+    print("gpmap3d: error: " + " ".join(str(text).split()), file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit status (2 for bad input)."""
+    """Entry point; returns the exit status.
+
+    Every command checks its options and paths before any work. A user error (bad
+    options, unreadable input, an output path that cannot be written) prints one line,
+    ``gpmap3d: error: ...``, and gives 2 (argparse's own errors exit 2 the same way);
+    a system error while working (a full disk) prints one line and gives 1; an
+    interrupt gives 130.
+    """
     args = parser().parse_args(argv)
     try:
         return COMMANDS[args.command].run(args)
     except GPMapError as exc:
-        print(f"gpmap3d: error: {exc}", file=sys.stderr)
+        _error(exc)
         return 2
+    except OSError as exc:
+        _error(f"{exc.strerror or exc}" + (f": {exc.filename}" if exc.filename else ""))
+        return 1
+    except KeyboardInterrupt:
+        _error("interrupted")
+        return 130

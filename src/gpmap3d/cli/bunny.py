@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..experiments import BunnyConfig, run_bunny
-from .options import cap, defaults
+from .options import cap, check_inputs, check_out, defaults, fraction, natural
 from .progress import Status
 
 
@@ -21,13 +21,18 @@ def add_parser(sub) -> None:
     p.add_argument("--data", required=True, help="the stanford_bunny folder")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument(
-        "--frac", type=float, default=d["frac"], help="subsample per scan (default %(default)s)"
+        "--frac", type=fraction, default=d["frac"], help="subsample per scan (default %(default)s)"
     )
-    p.add_argument("--seed", type=int, default=d["seed"])
+    p.add_argument("--seed", type=natural, default=d["seed"])
     p.add_argument(
         "--scans", nargs="+", default=None, help="scan names (default: the paper's four)"
     )
-    p.add_argument("--max-points-per-gp", type=cap, default=d["max_points_per_gp"])
+    p.add_argument(
+        "--max-points-per-gp",
+        type=cap,
+        default=argparse.SUPPRESS,
+        help="chunk cap of the GP maps, or 'none' (default: the library's)",
+    )
     p.add_argument(
         "--paper-hyperparameters",
         action="store_true",
@@ -42,12 +47,16 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_out(args.out)
+    check_inputs(args.data, option="--data", directory=True)
     cfg = BunnyConfig(
         data=args.data,
         out=args.out,
         frac=args.frac,
         seed=args.seed,
-        max_points_per_gp=args.max_points_per_gp,
+        map_options=(
+            {"max_points_per_gp": args.max_points_per_gp} if "max_points_per_gp" in args else {}
+        ),
         train=not args.paper_hyperparameters,
         block_update=not args.no_block,
         whole_blocks=not args.no_whole_blocks,

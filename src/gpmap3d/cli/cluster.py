@@ -14,7 +14,15 @@ from ..experiments.clustering import (
     object_mesh,
     read_labels,
 )
-from .options import bandwidth, defaults
+from .options import (
+    bandwidth,
+    check_inputs,
+    check_out,
+    defaults,
+    natural,
+    non_negative,
+    positive_int,
+)
 from .progress import Status
 
 
@@ -31,7 +39,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True)
     p.add_argument(
         "--clusters",
-        type=int,
+        type=positive_int,
         default=d["n_clusters"],
         help="number of clusters (default: eigengap)",
     )
@@ -39,19 +47,22 @@ def add_parser(sub) -> None:
     p.add_argument("--meshes", action="store_true", help="use the files as meshes (no GPIS)")
     p.add_argument(
         "--benchmark",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="N",
         help="instead of files: N generated boxes, cylinders and ellipsoids each",
     )
     p.add_argument(
         "--noise",
-        type=float,
+        type=non_negative,
         default=defaults(benchmark_meshes)["noise_pct"],
         help="benchmark: noise, %% of each object's diagonal (default %(default)s)",
     )
     p.add_argument(
-        "--points", type=int, default=d["n_points"], help="points per object (default %(default)s)"
+        "--points",
+        type=positive_int,
+        default=d["n_points"],
+        help="points per object (default %(default)s)",
     )
     p.add_argument(
         "--bandwidth",
@@ -59,7 +70,7 @@ def add_parser(sub) -> None:
         default=d["bandwidth"],
         help="feature kernel bandwidth, or 'median' (default; 1 is the thesis's exp(-G))",
     )
-    p.add_argument("--seed", type=int, default=d["seed"])
+    p.add_argument("--seed", type=natural, default=d["seed"])
     p.add_argument("--no-pictures", action="store_true")
     p.add_argument("--no-progress", action="store_true")
 
@@ -74,6 +85,9 @@ def run(args: argparse.Namespace) -> int:
     )
     if bool(args.files) == (args.benchmark is not None):
         raise InputError("give object files or --benchmark N (one of the two)")
+    check_out(args.out)
+    check_inputs(*args.files, option="object")
+    check_inputs(args.labels, option="--labels")
     with Status("cluster", enabled=not args.no_progress) as status:
         if args.benchmark is not None:
             names, labels, meshes = benchmark_meshes(

@@ -6,7 +6,16 @@ import argparse
 
 from ..experiments.demo import DEMO_MAX_POINTS_PER_GP, run_demo
 from .map import print_summary
-from .options import defaults, map_options, map_params
+from .options import (
+    MAPPING_FILES,
+    check_map_options,
+    check_out,
+    defaults,
+    map_options,
+    map_params,
+    non_negative,
+    positive_int,
+)
 from .progress import Status
 
 
@@ -19,14 +28,20 @@ def add_parser(sub) -> None:
         "scan by scan and write the mesh, occupancy grid, pictures and a summary.",
     )
     p.add_argument(
-        "--scans", type=int, default=d["n_scans"], help="number of scans (default %(default)s)"
+        "--scans",
+        type=positive_int,
+        default=d["n_scans"],
+        help="number of scans (default %(default)s)",
     )
     p.add_argument(
-        "--rays", type=int, default=d["n_rays"], help="rays per axis per scan (default %(default)s)"
+        "--rays",
+        type=positive_int,
+        default=d["n_rays"],
+        help="rays per axis per scan (default %(default)s)",
     )
     p.add_argument(
         "--noise",
-        type=float,
+        type=non_negative,
         default=d["noise_std"],
         help="range noise std, m (default %(default)s)",
     )
@@ -34,6 +49,8 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_out(args.out, MAPPING_FILES)
+    check_map_options(args)
     with Status("demo", enabled=not args.no_progress) as status:
         summary = run_demo(
             args.out,

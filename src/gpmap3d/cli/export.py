@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from ..exceptions import InputError
+from .._validation import check_output_file
+from ..exceptions import FileFormatError, InputError
 from ..gpmap import GPMap
+
+#: The suffixes each output option takes.
+SUFFIXES = {"octomap": (".ot", ".bt"), "mesh": (".ply", ".obj"), "cells": (".ply", ".pcd")}
 
 
 def add_parser(sub) -> None:
@@ -29,6 +34,15 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     if not (args.octomap or args.mesh or args.cells):
         raise InputError("nothing to export: give --octomap, --mesh and/or --cells")
+    if not Path(args.map).is_file():
+        raise FileFormatError(f"{args.map}: no such map file")
+    for name, suffixes in SUFFIXES.items():
+        path = getattr(args, name)
+        if path is None:
+            continue
+        if not path.lower().endswith(suffixes):
+            raise InputError(f"--{name} {path} must end in {' or '.join(suffixes)}")
+        check_output_file(path, f"--{name}")
     m = GPMap.load(args.map)
     if args.octomap:
         print(f"wrote {m.export_octomap(args.octomap)}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..experiments.la3dm import LA3DMConfig, run_la3dm
-from .options import defaults
+from .options import check_inputs, check_out, defaults, positive_int
 from .progress import Status
 
 
@@ -23,12 +23,17 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--world", choices=("sim_structured", "sim_unstructured"), default=d["world"])
     p.add_argument(
-        "--workers", type=int, default=d["dask_workers"], help="Dask workers (default %(default)s)"
+        "--workers",
+        type=positive_int,
+        default=d["dask_workers"],
+        help="Dask workers (default %(default)s)",
     )
     p.add_argument("--no-pictures", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
+    check_out(args.out)
+    check_inputs(args.data, option="--data", directory=True)
     cfg = LA3DMConfig(
         data=args.data,
         out=args.out,

@@ -8,7 +8,15 @@ from ..exceptions import InputError
 from ..io import read_sequence
 from ..io.sequence import load_scan
 from ..outputs import run_mapping
-from .options import EPILOG, map_options, map_params
+from .options import (
+    EPILOG,
+    MAPPING_FILES,
+    check_inputs,
+    check_map_options,
+    check_out,
+    map_options,
+    map_params,
+)
 from .progress import Status
 
 
@@ -46,6 +54,12 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     if bool(args.files) == bool(args.sequence):
         raise InputError("give scan files or --sequence FILE (one of the two)")
+    check_out(args.out, MAPPING_FILES)
+    check_inputs(*args.files, option="scan")
+    check_inputs(args.sequence, option="--sequence")
+    check_inputs(args.resume, option="--resume")
+    if args.resume is None:  # a resumed map keeps its own parameters
+        check_map_options(args)
     if args.sequence:
         scans = read_sequence(args.sequence)
     else:

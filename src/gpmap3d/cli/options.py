@@ -9,22 +9,139 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import inspect
+from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
+from .._validation import check_device, check_output_dir, check_output_file
+from ..exceptions import FileFormatError, InputError
 from ..gpis.objects import load_object
 from ..gpmap import GPMap
-from ..kernels import HYPERPARAMETER_NAMES, Hyperparameters
+from ..kernels import HYPERPARAMETER_NAMES, Hyperparameters, make_kernel
 
 __all__ = [
     "EPILOG",
+    "MAPPING_FILES",
+    "OneLineParser",
     "bandwidth",
     "cap",
+    "check_inputs",
+    "check_map_options",
+    "check_object_options",
+    "check_out",
     "defaults",
+    "device",
+    "fraction",
+    "kernel_spec",
     "map_options",
     "map_params",
+    "natural",
+    "non_negative",
     "object_options",
+    "positive",
+    "positive_int",
     "read_object",
 ]
+
+#: The files :func:`gpmap3d.outputs.run_mapping` writes into ``--out`` (``map``, ``demo``).
+MAPPING_FILES = (
+    "mesh.ply",
+    "occupancy.npz",
+    "map.gpmap",
+    "occupied.png",
+    "mesh.png",
+    "summary.json",
+)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, ``PROG: error: MESSAGE`` (exit 2),
+    like the library errors :func:`gpmap3d.cli.main` prints; ``--help`` shows the usage."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _number(convert: Callable[[str], Any], ok: Callable[[Any], bool], need: str):
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {need}, got {text!r}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"must be {need}, got {text}")
+        return value
+
+    parse.__name__ = need  # argparse names the type in some messages
+    return parse
+
+
+def _finite(v: float) -> bool:
+    return v == v and abs(v) != float("inf")
+
+
+#: Argument types: ``positive`` (a finite number > 0), ``non_negative`` (≥ 0),
+#: ``fraction`` (in (0, 1]), ``positive_int`` (≥ 1), ``natural`` (an integer ≥ 0).
+positive = _number(float, lambda v: _finite(v) and v > 0, "a positive number")
+non_negative = _number(float, lambda v: _finite(v) and v >= 0, "a non-negative number")
+fraction = _number(float, lambda v: 0 < v <= 1, "a number in (0, 1]")
+positive_int = _number(int, lambda v: v >= 1, "an integer of at least 1")
+natural = _number(int, lambda v: v >= 0, "a non-negative integer")
+
+
+def device(text: str) -> str:
+    """A torch device gpmap3d runs on (:func:`gpmap3d._validation.check_device`)."""
+    try:
+        check_device(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def kernel_spec(text: str) -> str:
+    """A kernel spec string (:func:`gpmap3d.kernels.make_kernel`)."""
+    try:
+        make_kernel(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def check_out(out: str, files: Iterable[str] = (), option: str = "--out") -> Path:
+    """Check the output directory ``out`` before any work: a directory or creatable
+    (:func:`~gpmap3d._validation.check_output_dir`), and each of ``files`` already in it
+    replaceable (:func:`~gpmap3d._validation.check_output_file`).
+
+    Raises
+    ------
+    InputError
+    """
+    path = check_output_dir(out, option)
+    if path.is_dir():
+        for name in files:
+            if (path / name).exists() or (path / name).is_symlink():
+                check_output_file(path / name, option)
+    return path
+
+
+def check_inputs(*paths: str | None, option: str = "input", directory: bool = False) -> None:
+    """Check that each given input file (or ``directory``) exists, before any work.
+
+    Raises
+    ------
+    FileFormatError
+        Naming the option and the path.
+    """
+    for p in paths:
+        if p is None:
+            continue
+        ok = Path(p).is_dir() if directory else Path(p).is_file()
+        if not ok:
+            what = "directory" if directory else "file"
+            if Path(p).exists():
+                raise FileFormatError(f"{option} {p}: not a {what}")
+            raise FileFormatError(f"{option} {p}: no such {what}")
+
 
 EPILOG = """examples:
   gpmap3d demo --out demo_out
@@ -84,18 +201,18 @@ def map_options(p: argparse.ArgumentParser, **overrides: Any) -> None:
         flag = "--" + name.replace("_", "-")
         g.add_argument(flag, default=d[name], help=text + " (default %(default)s)", **kw)
 
-    opt("resolution", "cell edge, metres", type=float)
-    opt("block_size", "block edge, metres, a multiple of the resolution", type=float)
-    opt("kernel", "kernel spec")
-    opt("sigma_f", "signal std", type=float)
-    opt("ell_m", "Matérn length-scale, m", type=float)
-    opt("ell_s", "sparse-kernel support, m", type=float)
-    opt("noise_std", "noise std, m", type=float)
-    opt("gap", "hit-to-empty-point distance, m", type=float)
+    opt("resolution", "cell edge, metres", type=positive)
+    opt("block_size", "block edge, metres, a multiple of the resolution", type=positive)
+    opt("kernel", "kernel spec", type=kernel_spec)
+    opt("sigma_f", "signal std", type=positive)
+    opt("ell_m", "Matérn length-scale, m", type=positive)
+    opt("ell_s", "sparse-kernel support, m", type=positive)
+    opt("noise_std", "noise std, m", type=positive)
+    opt("gap", "hit-to-empty-point distance, m", type=positive)
     opt("max_points_per_gp", "largest local GP, or 'none'", type=cap)
     opt("update", "BCM update", choices=("cell", "block"))
-    opt("seed", "random seed", type=int)
-    opt("device", "torch device")
+    opt("seed", "random seed", type=natural)
+    opt("device", "torch device: cpu or cuda[:N]", type=device)
     g.add_argument("--dtype", choices=("float64", "float32"), default=d["dtype"])
     g.add_argument(
         "--fit", action="store_true", help="train the hyperparameters on the scans first"
@@ -122,6 +239,13 @@ def map_params(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def check_map_options(args: argparse.Namespace) -> GPMap:
+    """Build (and drop) an empty map from the options, so that combinations the types
+    cannot check (block size a multiple of the resolution, kernel support) fail before
+    any work."""
+    return GPMap(**map_params(args))
+
+
 def object_options(p: argparse.ArgumentParser) -> None:
     """The input object and output options of ``reconstruct`` and ``study``."""
     d = defaults(load_object)
@@ -131,7 +255,7 @@ def object_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument(
         "--points",
-        type=int,
+        type=positive_int,
         default=d["n_points"],
         help="points sampled from a mesh (default %(default)s)",
     )
@@ -141,9 +265,16 @@ def object_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="use the mesh's normals (default: estimate them from the points)",
     )
-    p.add_argument("--seed", type=int, default=d["seed"])
+    p.add_argument("--seed", type=natural, default=d["seed"])
     p.add_argument("--no-pictures", action="store_true")
     p.add_argument("--no-progress", action="store_true")
+
+
+def check_object_options(args: argparse.Namespace) -> None:
+    """Check the paths of :func:`object_options` before any work."""
+    check_out(args.out)
+    check_inputs(args.object, option="object")
+    check_inputs(args.reference, option="--reference")
 
 
 def read_object(args: argparse.Namespace):

@@ -7,7 +7,15 @@ import argparse
 from ..experiments.gpis_study import write_reconstruction
 from ..gpis import GPIS
 from ..gpis.objects import add_noise
-from .options import defaults, object_options, read_object
+from .options import (
+    check_object_options,
+    defaults,
+    non_negative,
+    object_options,
+    positive,
+    positive_int,
+    read_object,
+)
 
 
 def add_parser(sub) -> None:
@@ -23,7 +31,7 @@ def add_parser(sub) -> None:
     p.add_argument("--kernel", choices=("matern52", "se", "thinplate"), default=d["kernel"])
     p.add_argument(
         "--inducing",
-        type=int,
+        type=positive_int,
         default=d["num_inducing"],
         help="inducing variables (default %(default)s)",
     )
@@ -34,19 +42,20 @@ def add_parser(sub) -> None:
     )
     p.add_argument(
         "--resolution",
-        type=float,
+        type=positive,
         default=None,
         help="grid cell in the object's units (default: 1/64 of its longest side)",
     )
     p.add_argument(
         "--noise",
-        type=float,
+        type=non_negative,
         default=0.0,
         help="add Gaussian noise, %% of the bounding-box diagonal (default 0)",
     )
 
 
 def run(args: argparse.Namespace) -> int:
+    check_object_options(args)
     obj = read_object(args)
     if args.noise:
         obj.points = add_noise(obj.points, args.noise / 100 * obj.diagonal, seed=args.seed)

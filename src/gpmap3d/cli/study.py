@@ -6,7 +6,14 @@ import argparse
 
 from ..exceptions import InputError
 from ..experiments.gpis_study import StudyConfig, run_study
-from .options import defaults, object_options, read_object
+from .options import (
+    check_object_options,
+    defaults,
+    non_negative,
+    object_options,
+    positive_int,
+    read_object,
+)
 from .progress import Status
 
 
@@ -20,10 +27,10 @@ def add_parser(sub) -> None:
         "reference mesh; writes study.md, study.json and plots.",
     )
     object_options(p)
-    p.add_argument("--inducing", type=int, nargs="+", default=list(d["inducing"]))
+    p.add_argument("--inducing", type=positive_int, nargs="+", default=list(d["inducing"]))
     p.add_argument(
         "--noise",
-        type=float,
+        type=non_negative,
         nargs="+",
         default=list(d["noise_pct"]),
         help="noise levels, %% of the diagonal",
@@ -31,6 +38,7 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_object_options(args)
     obj = read_object(args)
     if obj.reference is None:
         raise InputError("a study needs a reference mesh: give a mesh file or --reference MESH")

@@ -13,6 +13,13 @@ Protocol (documented choices, as the data set prescribes none for held-out scori
   ray, at least two cells before the hit, are free. Unknown cells count as p = 0.5;
 - the PLSC is the default, and also calibrated (α, β by maximum likelihood) on labels
   drawn the same way from the *mapped* scans, never the held-out ones;
+- uncertainty: taking each held-out hit to lie on the surface (signed distance 0; the
+  scans are simulated), the true value at the centre of the cell holding it lies
+  within ±d, d the hit's distance to that centre (distance is 1-Lipschitz); the
+  fraction of observed hit cells whose 95% interval holds that whole range, and the
+  fraction whose interval meets it, bound the interval's coverage from below and above
+  (the world has no reference surface, so no exact coverage, NLPD or mesh score, and no
+  Poisson peer: occupancy peers only);
 - the same GP map is also built on a local Dask cluster of 2 worker processes.
 
 Every number goes to ``results.json``; ``report.md`` holds the tables and the figures.
@@ -33,7 +40,7 @@ from ..baselines import OctoMapBaseline
 from ..datasets.la3dm import heldout_labels, load_la3dm, within_range
 from ..exceptions import InputError
 from ..gpmap import GPMap
-from .report import Report
+from .report import Report, fmt
 
 __all__ = ["LA3DMConfig", "run_la3dm"]
 
@@ -56,8 +63,9 @@ class LA3DMConfig:
         Scans inserted into the maps, in this order (default: every scan not held out).
     resolution, block_size, max_range, gap : float
         Cell and block size, the range cut and the virtual-empty-point gap, metres.
-    max_points_per_gp : int or None
-        Chunk cap of the GP map.
+    map_options : dict
+        Further keyword arguments of the GP maps (e.g. ``{"max_points_per_gp": 50}``);
+        empty (default): the library's defaults.
     init_hyperparameters : dict
         Where the training starts.
     train_blocks : int
@@ -66,7 +74,7 @@ class LA3DMConfig:
         Worker processes of the local Dask cluster that rebuilds the GP map (0: no Dask
         run).
     seed : int
-        Seed of the labels, the chunking and the training blocks.
+        Seed of the labels.
     pictures : bool
         Draw the figures.
     """
@@ -80,7 +88,7 @@ class LA3DMConfig:
     block_size: float = 1.0
     max_range: float = 8.0
     gap: float = 0.1
-    max_points_per_gp: int | None = 100
+    map_options: dict = dataclasses.field(default_factory=dict)
     init_hyperparameters: dict = dataclasses.field(
         default_factory=lambda: {"sigma_f": 1.0, "ell_m": 1.0, "ell_s": 2.0, "noise_std": 0.05}
     )
@@ -120,11 +128,7 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
     cal_xyz, cal_labels = heldout_labels(gp_scans, 2 * cfg.resolution, seed=cfg.seed + 1)
 
     common = dict(
-        resolution=cfg.resolution,
-        block_size=cfg.block_size,
-        gap=cfg.gap,
-        max_points_per_gp=cfg.max_points_per_gp,
-        seed=cfg.seed,
+        resolution=cfg.resolution, block_size=cfg.block_size, gap=cfg.gap, **cfg.map_options
     )
     say("training hyperparameters")
     fit = (
@@ -153,6 +157,7 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
         "octomap": ev.occupancy_scores(p_om, labels).as_dict(),
         "gp_cell": ev.occupancy_scores(p_gp, labels).as_dict(),
     }
+    uncertainty = _hit_coverage(m, xyz[labels == 1])
     alpha0, beta0 = m.occupancy_alpha, m.occupancy_beta
     alpha, beta = m.fit_occupancy(cal_xyz, cal_labels)
     p_cal = m.occupancy(xyz)
@@ -190,6 +195,7 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
         },
         "dask": dask,
         "scores": scores,
+        "uncertainty": {"gp_cell": uncertainty},
     }
     if cfg.pictures:
         say("figures")
@@ -198,6 +204,19 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
     results["seconds"] = time.perf_counter() - t_all
     _report(results).write(out, results)
     return results
+
+
+def _hit_coverage(m: GPMap, hits: np.ndarray) -> dict:
+    """Bounds on the 95% interval coverage at the cells holding held-out hits.
+
+    The signed distance is 0 at a hit, so at the centre of its cell it lies in
+    ``[-d, d]`` with ``d`` the hit's distance to that centre.
+    """
+    mean, var = m.predict(hits)
+    centre = (np.floor(hits / m.resolution) + 0.5) * m.resolution
+    d = np.linalg.norm(hits - centre, axis=1)
+    b = ev.coverage_bounds(mean, var, -d, d, unknown_variance=m.unknown_variance())
+    return b.as_dict() | {"hits": len(hits), "max_offset": float(d.max())}
 
 
 def _mapped_scans(cfg: LA3DMConfig, n: int) -> tuple[int, ...]:
@@ -292,7 +311,7 @@ def _figures(
 
 _NAMES = {
     "octomap": "OctoMap",
-    "gp_cell": "GP map, cell updates (default PLSC)",
+    "gp_cell": "GP map, library defaults",
     "gp_cell_calibrated": "GP map, PLSC calibrated on the mapped scans",
 }
 
@@ -312,6 +331,17 @@ def _report(r: dict) -> Report:
     )
     header = ["map", "ROC AUC", "accuracy", "F1", "Brier", "known", f"time, {n} scans (s)"]
     rep.table([*header, "/ OctoMap"], [_score_row(k, s, t) for k, s in r["scores"].items()])
+    u = r["uncertainty"]["gp_cell"]
+    rep.paragraph(
+        f"Uncertainty of the GP map's signed distance at the {u['hits']} held-out hits "
+        f"({u['observed_fraction']:.0%} of their cells observed): the 95% interval holds "
+        f"between {fmt(u['lower'], '.1%')} and {fmt(u['upper'], '.1%')} of the true values "
+        "(bounds, taking the hits to lie on the surface: the truth at a cell centre is "
+        "known only to within the hit's offset from "
+        f"it, at most {u['max_offset'] * 1e3:.0f} mm; a calibrated map holds 95%). The "
+        "world has no reference surface, so there is no exact coverage, NLPD or mesh score "
+        "and no Poisson peer here: OctoMap is the occupancy peer."
+    )
     if "seconds" in d:
         rep.paragraph(
             f"Dask, {d['workers']} local worker processes ({d['threads_per_worker']} thread each): "

@@ -22,7 +22,9 @@ import scipy.special
 import torch
 
 from .._validation import (
+    MAX_RELATIVE,
     as_points,
+    check_bounded,
     check_choice,
     check_int,
     check_positive,
@@ -294,7 +296,8 @@ class GPIS:
         """Posterior mean (positive inside) and variance at points (M, 3), input units."""
         self._check_fitted()
         xyz = as_points(xyz, "xyz", allow_empty=True)
-        m, v = predict_normalised(self._state, self.normalisation_.forward(xyz))
+        u = check_bounded(self.normalisation_.forward(xyz), "xyz / object radius", MAX_RELATIVE)
+        m, v = predict_normalised(self._state, u)
         s = self.normalisation_.scale
         return Prediction(m * s, v * s * s)
 

@@ -1,8 +1,12 @@
 """Reading scans and writing maps: points (PLY/PCD/XYZ/NPY), sequences, meshes, grids.
 
-No format read or written here can run code: NumPy files are loaded with
-``allow_pickle=False``, YAML with ``safe_load``. Every write goes to a temporary file
-that is renamed over the target only once complete.
+No format read or written here can run code: NumPy arrays are read by a reader that
+refuses object dtypes and checks each header's size before allocating
+(:mod:`gpmap3d.io._npy`), YAML with ``safe_load``. Readers raise only
+:class:`~gpmap3d.exceptions.FileFormatError` for a bad file (property-tested in
+``tests/test_fuzz_readers.py``). Every write goes to a temporary file that is renamed
+over the target only once complete (:func:`atomic_write`: through symbolic links, never
+over a directory, device or read-only file).
 """
 
 from ._atomic import atomic_write

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..exceptions import FileFormatError
 from ._atomic import atomic_write
+from ._npy import ZIP_ERRORS, read_npy
 
 __all__ = ["read_occupancy", "write_occupancy"]
 
@@ -44,13 +45,39 @@ def write_occupancy(
 
 
 def read_occupancy(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Read an NPZ written by :func:`write_occupancy` (never unpickles)."""
+    """Read an NPZ written by :func:`write_occupancy` (never unpickles).
+
+    Raises
+    ------
+    FileFormatError
+        Missing, not an NPZ archive, corrupted, missing arrays, or arrays whose shapes
+        disagree (``xyz (C, 3)``, the others ``(C,)``, the two scalars ``()``).
+    """
     path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
+    if not zipfile.is_zipfile(path):
+        raise FileFormatError(f"{path}: not a gpmap3d occupancy grid (not an NPZ archive)")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in _KEYS if k not in z.files]
+        with zipfile.ZipFile(path) as z:
+            infos = {i.filename.removesuffix(".npy"): i for i in z.infolist()}
+            missing = [k for k in _KEYS if k not in infos]
             if missing:
                 raise FileFormatError(f"{path}: not a gpmap3d occupancy grid (missing {missing})")
-            return {k: z[k] for k in _KEYS}
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+            out = {}
+            for k in _KEYS:
+                with z.open(infos[k]) as fh:  # zipfile stops at the declared size
+                    out[k] = read_npy(fh, f"{path}: {k!r}", max_bytes=infos[k].file_size)
+    except FileFormatError:
+        raise
+    except ZIP_ERRORS as exc:
         raise FileFormatError(f"{path}: cannot read occupancy grid: {exc}") from None
+    c = out["xyz"].shape[0] if out["xyz"].ndim == 2 else -1
+    want = {"xyz": (c, 3), "resolution": (), "block_size": ()}
+    for k in _KEYS:
+        if out[k].shape != want.get(k, (c,)):
+            raise FileFormatError(
+                f"{path}: occupancy grid array {k!r} has shape {out[k].shape}, expected "
+                f"{want.get(k, (c,))}"
+            )
+    return out

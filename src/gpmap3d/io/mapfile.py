@@ -1,7 +1,10 @@
 """The on-disk format of a :class:`~gpmap3d.GPMap` (``.gpmap``), version 1.
 
 A map file is an uncompressed ZIP archive of NumPy ``.npy`` members (NumPy's ``.npz``
-layout), read with ``allow_pickle=False``, so loading never runs code:
+layout, written by ``np.savez``). Loading never runs code and never trusts a size: the
+members are read by :func:`gpmap3d.io._npy.read_npy` (no object dtypes, no pickle), each
+bounded by what the header allows, and the values are checked (:func:`read_map_file`,
+:func:`load_map`) before a map is built:
 
 ``header``
     uint8 array holding UTF-8 JSON: ``{"format": "gpmap3d-map", "version": 1,
@@ -32,6 +35,7 @@ file of a newer version is refused; older versions are migrated by :data:`MIGRAT
 from __future__ import annotations
 
 import json
+import math
 import os
 import zipfile
 from collections.abc import Callable
@@ -39,11 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .._validation import check_device
 from ..bcm import STATES
 from ..distributed import connect
 from ..exceptions import FileFormatError, InputError
 from ..kernels import make_kernel
 from ._atomic import atomic_write
+from ._npy import NPY_HEADER_MAX, ZIP_ERRORS, read_npy
 
 __all__ = [
     "FORMAT",
@@ -90,8 +96,11 @@ def map_params(m) -> dict:
         "max_points_per_gp": m.max_points_per_gp,
         "update": m.update_mode,
         "seed": m.seed,
-        "occupancy_alpha": m.occupancy_alpha,
-        "occupancy_beta": m.occupancy_beta,
+        "fusion": m.fusion,
+        "chunking": m.chunking,
+        # None: self-calibrated (the samples and fit are the header's "calibration").
+        "occupancy_alpha": None if m._auto_plsc else m.occupancy_alpha,
+        "occupancy_beta": None if m._auto_plsc else m.occupancy_beta,
         "dtype": str(m.dtype).removeprefix("torch."),
     }
 
@@ -111,8 +120,18 @@ def save_map(m, path: str | os.PathLike, *, rows: np.ndarray | None = None) -> P
         "rng_state": m._rng.bit_generator.state,
         "n_blocks": len(blocks),
         "cells_per_block": m.grid.cells_per_block,
+        "calibration": {
+            **m.calibration.header(),
+            "plsc": list(m._plsc),
+            "stale": bool(m._plsc_stale),
+        },
     }
-    return write_map_file(path, header, blocks.to_arrays())
+    arrays = {
+        **blocks.to_arrays(),
+        "calib_xyz": m.calibration.xyz,
+        "calib_occupied": m.calibration.occupied.astype(np.float64),
+    }
+    return write_map_file(path, header, arrays)
 
 
 def load_map(path: str | os.PathLike, cls: type, *, device: str = "cpu", executor=None):
@@ -124,22 +143,35 @@ def load_map(path: str | os.PathLike, cls: type, *, device: str = "cpu", executo
     ------
     FileFormatError
         If the file is missing, truncated, corrupted, foreign, of a newer format
-        version, or inconsistent; no partial map is ever returned.
+        version, or inconsistent (see :func:`read_map_file`), or holds less information
+        than the prior in a cell; no partial map is ever returned.
+    InputError
+        If ``device`` is not one gpmap3d runs on, or ``executor`` is not a Dask client
+        or address.
     """
+    device = check_device(device)  # the caller's error, not the file's
     header, arrays = read_map_file(path)
     try:
         m = cls(**header["params"], device=device)
         m._rng.bit_generator.state = header["rng_state"]
-        n_updates = int(header["n_updates"])
     except (InputError, TypeError, ValueError, KeyError) as exc:
         raise FileFormatError(f"{path}: invalid map parameters: {exc}") from None
-    m.executor = connect(executor)  # outside: a scheduler error is not a file error
     if header["cells_per_block"] != m.grid.cells_per_block:
         raise FileFormatError(f"{path}: cells per block do not match resolution/block size")
-    if len(np.unique(arrays["codes"])) != len(arrays["codes"]):
-        raise FileFormatError(f"{path}: duplicate block codes")
+    if "lam" in arrays:
+        _check_cell_information(path, arrays["lam"], m.prior_variance)
+    calib = header.get("calibration")
+    if calib is not None:  # maps written before the self-calibration have none
+        try:
+            m.calibration.restore(calib, arrays.pop("calib_xyz"), arrays.pop("calib_occupied"))
+            if m._auto_plsc:
+                m._plsc = (float(calib["plsc"][0]), float(calib["plsc"][1]))
+                m._plsc_stale = bool(calib["stale"])
+        except (TypeError, ValueError, KeyError, IndexError) as exc:
+            raise FileFormatError(f"{path}: invalid occupancy calibration: {exc}") from None
     m._blocks.append_arrays(arrays)
-    m._n_updates = n_updates
+    m._n_updates = header["n_updates"]
+    m.executor = connect(executor)  # last: a scheduler error is not a file error
     return m
 
 
@@ -175,8 +207,31 @@ def write_map_file(path: str | os.PathLike, header: dict, arrays: dict[str, np.n
     return path
 
 
+#: Largest ``header`` member, bytes (a header is about 1 kB).
+HEADER_MAX = 1 << 20
+#: The header's fields and their JSON types (``int`` excludes ``bool``).
+HEADER_FIELDS = {
+    "format": str,
+    "version": int,
+    "params": dict,
+    "n_updates": int,
+    "rng_state": dict,
+    "n_blocks": int,
+    "cells_per_block": int,
+}
+#: Fields that older files of the same version lack.
+OPTIONAL_FIELDS = {"calibration": dict}
+
+
 def read_map_file(path: str | os.PathLike) -> tuple[dict, dict[str, np.ndarray]]:
     """Read and check a map file.
+
+    The archive is checked before anything is inflated: its members must be exactly
+    ``header`` and the arrays of the header's update mode, stored uncompressed (so no
+    member can expand beyond the file), none larger than the header allows. Then the
+    values: every header field present and of its type, float arrays finite, block
+    codes valid and unique, and each block's whitened information ``lam_w`` at least
+    the prior's (the identity: a diagonal ≥ 1).
 
     Returns
     -------
@@ -186,54 +241,144 @@ def read_map_file(path: str | os.PathLike) -> tuple[dict, dict[str, np.ndarray]]
     Raises
     ------
     FileFormatError
-        If the file is missing, truncated, corrupted, not a gpmap3d map, of a newer
-        version, or inconsistent (array shapes that do not match the header).
+        If the file is missing, not a ZIP archive, truncated, corrupted, not a gpmap3d
+        map, of a newer version, or inconsistent (missing, unknown or oversized members,
+        malformed header fields, array shapes that do not match the header, values no
+        map can hold).
     """
     path = Path(path)
     if not path.is_file():
         raise FileFormatError(f"{path}: no such map file")
+    if not zipfile.is_zipfile(path):
+        raise FileFormatError(
+            f"{path}: not a gpmap3d map file (not a ZIP archive; maps are written by "
+            "GPMap.save, or `gpmap3d map` as OUT/map.gpmap)"
+        )
     try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            names = set(z.files)
-            if "header" not in names:
-                raise FileFormatError(f"{path}: not a gpmap3d map file (no header)")
-            header = json.loads(bytes(z["header"]).decode("utf-8"))
-            arrays = {k: z[k] for k in names - {"header"}}
+        with zipfile.ZipFile(path) as z:
+            header, arrays = _read_members(path, z)
     except FileFormatError:
         raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, UnicodeDecodeError) as exc:
+    except (*ZIP_ERRORS, zipfile.LargeZipFile, ValueError) as exc:
         raise FileFormatError(
             f"{path}: not a readable gpmap3d map file (truncated or corrupted?): {exc}"
         ) from None
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
-        raise FileFormatError(f"{path}: not a gpmap3d map file (format {header!r:.60})")
-    version = header.get("version")
-    if not isinstance(version, int) or version < 1:
-        raise FileFormatError(f"{path}: invalid format version {version!r}")
+    _check_arrays(path, header, arrays)
+    return header, arrays
+
+
+def _read_members(path: Path, z: zipfile.ZipFile) -> tuple[dict, dict[str, np.ndarray]]:
+    infos = {}
+    for info in z.infolist():
+        name = info.filename.removesuffix(".npy")
+        if name in infos or name == info.filename:
+            raise FileFormatError(f"{path}: not a gpmap3d map file (member {info.filename!r})")
+        if info.compress_type != zipfile.ZIP_STORED:
+            raise FileFormatError(
+                f"{path}: member {info.filename!r} is compressed; a map file stores its "
+                "members uncompressed (as GPMap.save writes them)"
+            )
+        infos[name] = info
+    if "header" not in infos:
+        raise FileFormatError(f"{path}: not a gpmap3d map file (no header)")
+    header = _read_header(path, z, infos["header"])
+    version = header["version"]
     if version > VERSION:
         raise FileFormatError(
             f"{path}: map format version {version} is newer than this gpmap3d reads "
             f"({VERSION}); upgrade gpmap3d"
         )
-    while version < VERSION:
-        if version not in MIGRATIONS:
-            raise FileFormatError(f"{path}: no migration from map format version {version}")
-        header, arrays = MIGRATIONS[version](header, arrays)
-        version += 1
-        header["version"] = version
-    _check(path, header, arrays)
+    if version < VERSION:  # an older layout: read what is there, then migrate
+        arrays = {k: _read_member(path, z, info, info.file_size) for k, info in infos.items()}
+        del arrays["header"]
+        while version < VERSION:
+            if version not in MIGRATIONS:
+                raise FileFormatError(f"{path}: no migration from map format version {version}")
+            header, arrays = MIGRATIONS[version](header, arrays)
+            version += 1
+            header["version"] = version
+        _check_header(path, header)
+        return header, arrays
+    want = _array_shapes(path, header)
+    unknown = sorted(set(infos) - set(want) - {"header"})
+    if unknown:
+        raise FileFormatError(f"{path}: unknown map members {unknown}")
+    missing = sorted(set(want) - set(infos))
+    if missing:
+        raise FileFormatError(f"{path}: map array {missing[0]!r} is missing")
+    # Shapes and dtypes are checked after reading (_check_arrays): the size bound alone
+    # keeps what is read within what the header allows.
+    arrays = {k: _read_member(path, z, infos[k], 8 * math.prod(shape)) for k, shape in want.items()}
     return header, arrays
 
 
-def _check(path: Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
+def _read_member(path, z, info, max_bytes, *, kinds: str = "iuf") -> np.ndarray:
+    where = f"{path}: map array {info.filename.removesuffix('.npy')!r}"
+    if info.file_size > max_bytes + NPY_HEADER_MAX + 16:
+        raise FileFormatError(
+            f"{where} holds {info.file_size} bytes, more than its header allows ({max_bytes})"
+        )
+    with z.open(info) as fh:
+        return read_npy(fh, where, max_bytes=max_bytes, kinds=kinds)
+
+
+def _read_header(path: Path, z: zipfile.ZipFile, info: zipfile.ZipInfo) -> dict:
+    raw = _read_member(path, z, info, HEADER_MAX, kinds="u")
     try:
-        mode = header["params"]["update"]
-        K, Q = int(header["n_blocks"]), int(header["cells_per_block"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise FileFormatError(f"{path}: incomplete map header ({exc})") from None
-    if mode not in STATES:
-        raise FileFormatError(f"{path}: unknown update mode {mode!r}")
-    want = {"codes": (K,), **STATES[mode].array_shapes(K, Q)}
+        if raw.ndim != 1 or raw.dtype.itemsize != 1:
+            raise ValueError("not a byte string")
+        header = json.loads(raw.tobytes().decode("utf-8"))
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise FileFormatError(
+            f"{path}: not a gpmap3d map file (unreadable header: {exc})"
+        ) from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise FileFormatError(f"{path}: not a gpmap3d map file (format {header!r:.60})")
+    version = header.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise FileFormatError(f"{path}: invalid format version {version!r}")
+    return header
+
+
+def _check_header(path: Path, header: dict) -> None:
+    """Every field of :data:`HEADER_FIELDS`, of its type, and no other."""
+    unknown = sorted(set(header) - set(HEADER_FIELDS) - set(OPTIONAL_FIELDS))
+    if unknown:
+        raise FileFormatError(f"{path}: unknown map header fields {unknown}")
+    for key, kind in {**HEADER_FIELDS, **OPTIONAL_FIELDS}.items():
+        if key not in header:
+            if key in OPTIONAL_FIELDS:
+                continue
+            raise FileFormatError(f"{path}: incomplete map header (no {key!r})")
+        value = header[key]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise FileFormatError(
+                f"{path}: map header field {key!r} must be a JSON {kind.__name__}, "
+                f"got {value!r:.60}"
+            )
+        if kind is int and value < (1 if key == "cells_per_block" else 0):
+            raise FileFormatError(f"{path}: map header field {key!r} is {value}")
+    if header["n_blocks"] and not header["n_updates"]:
+        raise FileFormatError(f"{path}: {header['n_blocks']} blocks but no update")
+
+
+def _array_shapes(path: Path, header: dict) -> dict[str, tuple[int, ...]]:
+    _check_header(path, header)
+    mode = header["params"].get("update", "cell")
+    if not isinstance(mode, str) or mode not in STATES:
+        raise FileFormatError(f"{path}: unknown update mode {mode!r:.60}")
+    K, Q = header["n_blocks"], header["cells_per_block"]
+    shapes = {"codes": (K,), **STATES[mode].array_shapes(K, Q)}
+    if "calibration" in header:
+        n = header["calibration"].get("n_samples")
+        if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 10**8:
+            raise FileFormatError(f"{path}: invalid calibration sample count {n!r:.60}")
+        shapes |= {"calib_xyz": (n, 3), "calib_occupied": (n,)}
+    return shapes
+
+
+def _check_arrays(path: Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
+    want = _array_shapes(path, header)
     for k, shape in want.items():
         if k not in arrays:
             raise FileFormatError(f"{path}: map array {k!r} is missing")
@@ -246,3 +391,39 @@ def _check(path: Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
             )
         if kind == "f" and not np.isfinite(arr).all():
             raise FileFormatError(f"{path}: map array {k!r} holds NaN or infinite values")
+    codes = arrays["codes"]
+    if len(codes) and codes.min() < 0:  # codes are 63-bit: every other one decodes
+        raise FileFormatError(f"{path}: block codes out of range (negative)")
+    if len(np.unique(codes)) != len(codes):
+        raise FileFormatError(f"{path}: duplicate block codes")
+    if "lam_w" in arrays:
+        _check_block_information(path, arrays["lam_w"])
+
+
+def _rtol(arr: np.ndarray) -> float:
+    """Relative round-off allowed in a stored information value."""
+    return 1e3 * float(np.finfo(arr.dtype).eps) ** 0.5 if arr.dtype.itemsize < 8 else 1e-6
+
+
+def _check_cell_information(path: Path, lam: np.ndarray, prior_var: float) -> None:
+    """Cell updates only add information: λ ≥ λ0 = 1 / prior variance (up to round-off)."""
+    lam0 = 1.0 / prior_var
+    if lam.size and lam.min() < lam0 * (1.0 - _rtol(lam)):
+        row, col = np.unravel_index(int(np.argmin(lam)), lam.shape)
+        raise FileFormatError(
+            f"{path}: cell {col} of block {row} has precision {lam[row, col]:.6g}, below the "
+            f"prior's {lam0:.6g} (1 / prior variance); no update lowers it"
+        )
+
+
+def _check_block_information(path: Path, lam_w: np.ndarray) -> None:
+    """Block updates only add information: Λ̃ = I + Σ U Uᵀ, so diag(Λ̃) ≥ 1 (up to
+    round-off). O(K Q); that Λ̃ − I is positive semi-definite is left to the factorisation
+    of each block's posterior on first use, which raises :class:`NumericalError` if not."""
+    d = np.diagonal(lam_w, axis1=1, axis2=2)
+    if d.size and d.min() < 1.0 - _rtol(lam_w):
+        row = int(np.argmin(d.min(axis=1)))
+        raise FileFormatError(
+            f"{path}: block {row} has whitened information with a diagonal "
+            f"{float(d.min()):.6g} < 1, less than the prior's (the identity)"
+        )

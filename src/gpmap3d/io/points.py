@@ -14,8 +14,9 @@ import numpy as np
 
 from .._validation import as_points
 from ..exceptions import FileFormatError, InputError
+from ._npy import read_npy
 
-__all__ = ["SUFFIXES", "PointCloud", "read_pcd", "read_points"]
+__all__ = ["SUFFIXES", "PointCloud", "check_ply_header", "read_pcd", "read_points"]
 
 SUFFIXES = (".ply", ".pcd", ".xyz", ".txt", ".csv", ".npy")
 
@@ -79,7 +80,8 @@ def _split(arr: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def _read_npy(path: Path):
-    arr = np.load(path, allow_pickle=False)
+    with open(path, "rb") as fh:
+        arr = read_npy(fh, str(path), max_bytes=path.stat().st_size)
     if arr.dtype.kind not in "iuf":
         raise FileFormatError(f"{path}: expected a numeric array, got dtype {arr.dtype}")
     return _split(arr.astype(np.float64), path)
@@ -109,12 +111,67 @@ def _read_text(path: Path):
     return _split(np.asarray(rows), path)
 
 
+#: Bytes of each PLY scalar type (the PLY 1.0 names and their sized aliases).
+_PLY_SIZES = {
+    **dict.fromkeys(("char", "uchar", "int8", "uint8"), 1),
+    **dict.fromkeys(("short", "ushort", "int16", "uint16"), 2),
+    **dict.fromkeys(("int", "uint", "float", "int32", "uint32", "float32"), 4),
+    **dict.fromkeys(("double", "float64"), 8),
+}
+
+
+def check_ply_header(path: Path) -> None:
+    """Check that a PLY header's element counts fit in the file, before any parser
+    allocates or loops over them: each row needs at least its scalars' bytes (binary) or
+    one character and a separator per property (ASCII).
+
+    Raises
+    ------
+    FileFormatError
+        A header without ``end_header`` in its first 64 kB, a malformed element or
+        property line, or a count the data cannot hold.
+    """
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 16)
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        raise FileFormatError(f"{path}: not a PLY file (no 'ply' ... 'end_header' header)")
+    data = size - head.find(b"\n", end) - 1
+    ascii_ = b"format ascii" in head[:end]
+    elements: list[list] = []  # [name, count, minimum bytes per row]
+    for lineno, raw in enumerate(head[:end].split(b"\n"), 1):
+        tok = raw.decode("ascii", errors="replace").split()
+        try:
+            if tok[:1] == ["element"]:
+                count = int(tok[2])
+                if count < 0:
+                    raise ValueError(f"negative count {count}")
+                elements.append([tok[1], count, 0])
+            elif tok[:1] == ["property"] and elements:
+                kind = tok[2] if tok[1] == "list" else tok[1]
+                elements[-1][2] += 2 if ascii_ else _PLY_SIZES[kind]
+        except (IndexError, ValueError, KeyError) as exc:
+            raise FileFormatError(
+                f"{path}, line {lineno}: malformed PLY header line {raw[:80]!r} ({exc})"
+            ) from None
+    for name, count, row in elements:
+        if count * max(row, 1) > data:
+            raise FileFormatError(
+                f"{path}: PLY element {name!r} declares {count} rows, more than the "
+                f"{max(data, 0)} bytes of data can hold"
+            )
+
+
 def _read_ply(path: Path):
     import plyfile
 
+    check_ply_header(path)
     try:
         ply = plyfile.PlyData.read(str(path))
-    except plyfile.PlyParseError as exc:
+    except MemoryError:
+        raise
+    except Exception as exc:  # plyfile raises many types for malformed data
         raise FileFormatError(f"{path}: malformed PLY: {exc}") from None
     if "vertex" not in ply:
         raise FileFormatError(f"{path}: PLY has no 'vertex' element")

@@ -40,8 +40,8 @@ def load_scan(
     cloud = read_points(path)
     where = where or str(path)
     if origin is not None:
-        o = np.asarray(origin, dtype=np.float64)
-        if o.shape != (3,) or not np.isfinite(o).all():
+        o = _floats(origin)
+        if o is None or o.shape != (3,) or not np.isfinite(o).all():
             raise FileFormatError(f"{where}: `origin` must be three finite numbers, got {origin!r}")
     elif cloud.origins is not None:
         o = cloud.origins
@@ -52,12 +52,25 @@ def load_scan(
         )
     pts = cloud.points
     if pose is not None:
-        T = np.asarray(pose, dtype=np.float64)
-        if T.shape != (4, 4) or not np.isfinite(T).all():
+        T = _floats(pose)
+        if T is None or T.shape != (4, 4) or not np.isfinite(T).all():
             raise FileFormatError(f"{where}: `pose` must be a finite 4x4 matrix")
         pts = pts @ T[:3, :3].T + T[:3, 3]
         o = o @ T[:3, :3].T + T[:3, 3]
     return pts, o
+
+
+def _floats(value) -> np.ndarray | None:
+    """``value`` as a float64 array, or None if it is not a (nested) list of numbers."""
+    if isinstance(value, str | bytes | dict):
+        return None
+    try:
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "iuf":  # bools, strings, ragged lists (object)
+            return None
+        return arr.astype(np.float64)
+    except (TypeError, ValueError, OverflowError):
+        return None
 
 
 def read_sequence(path: str | os.PathLike) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -65,7 +78,10 @@ def read_sequence(path: str | os.PathLike) -> list[tuple[np.ndarray, np.ndarray]
     path = Path(path)
     if not path.is_file():
         raise FileFormatError(f"{path}: no such file")
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"{path}: not UTF-8 text: {exc}") from None
     try:
         if path.suffix.lower() == ".json":
             doc = json.loads(text)
@@ -95,7 +111,9 @@ def read_sequence(path: str | os.PathLike) -> list[tuple[np.ndarray, np.ndarray]
             raise FileFormatError(f"{where}: each scan needs a 'points' file")
         unknown = set(e) - {"points", "origin", "pose"}
         if unknown:
-            raise FileFormatError(f"{where}: unknown keys {sorted(unknown)}")
+            raise FileFormatError(f"{where}: unknown keys {sorted(map(str, unknown))}")
+        if not isinstance(e["points"], str) or not e["points"]:
+            raise FileFormatError(f"{where}: 'points' must be a file name, got {e['points']!r}")
         file = Path(e["points"])
         if not file.is_absolute():
             file = path.parent / file

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 from ...datasets.stanford import PAPER_SCANS
 
@@ -27,12 +28,17 @@ PAPER = {
     "variance_threshold": 4e-4,
     "machine": "Intel Core i7-2630QM 2.0 GHz, 8 GB (C++)",
 }
-#: Display name of every map of the experiment, in report order.
+#: Display name of every map and mesh of the experiment, in report order. ``gp_cell``
+#: is the library's default map (the headline row); ``gp_cell_paper_threshold`` is its
+#: field meshed at the paper's variance threshold; ``poisson`` is a mesh only.
 LABELS = {
     "octomap": "OctoMap",
-    "gp_cell": "GP map, cell updates",
+    "gp_cell": "GP map, library defaults",
+    "gp_cell_paper_threshold": "GP map, library defaults, mesh at the paper's variance threshold",
     "gp_block": "GP map, block updates",
-    "gp_cell_whole": "GP map, cell updates, whole extended blocks",
+    "gp_cell_whole": "GP map, whole extended blocks (no chunking)",
+    "poisson": "Open3D Poisson, same points",
+    "poisson_trimmed": "Open3D Poisson, same points, low-density vertices trimmed",
 }
 
 
@@ -56,8 +62,10 @@ class BunnyConfig:
         Cell size, metres.
     block_size : float
         Block size, metres.
-    max_points_per_gp : int or None
-        Chunk cap of the GP maps (None: one GP per extended block).
+    map_options : dict
+        Keyword arguments of every GP map beyond ``resolution``, ``block_size`` and
+        ``hyperparameters`` (e.g. ``{"max_points_per_gp": 50}``). Empty (default): the
+        library's defaults, which is what the report is meant to show.
     train : bool
         Train the hyperparameters (else use the paper's).
     train_blocks : int
@@ -67,13 +75,23 @@ class BunnyConfig:
     whole_blocks : bool
         Also run a GP map with cell updates and no chunking (``max_points_per_gp=None``):
         each extended block is one GP.
+    poisson : bool
+        Also mesh the same points with Open3D's Poisson reconstruction after every scan
+        (skipped, and said so in the report, when Open3D is not installed).
+    poisson_depth : int
+        Octree depth of the Poisson reconstruction.
+    poisson_trim : float
+        Also report the Poisson mesh with the vertices of this lowest density quantile
+        removed (0: no trimmed row). The default, 0.01, is the value of Open3D's Poisson
+        tutorial, not one tuned here.
     band : float
         Evaluation cells are those within this distance of the reference surface, metres.
     variance_ratio : float
         Cells with a variance above this fraction of the prior are removed from the
-        pictures and the GP meshes. The default, 4e-4 / 0.1078², is the paper's threshold
-        (4e-4 m² with σ_f = 0.1078) relative to its prior, so that it means the same with
-        trained hyperparameters.
+        pictures and from the extra "paper's variance threshold" mesh (the GP maps' own
+        meshes use ``GPMap.mesh()``'s default). The default, 4e-4 / 0.1078², is the
+        paper's threshold (4e-4 m² with σ_f = 0.1078) relative to its prior, so that it
+        means the same with trained hyperparameters.
     mesh_samples : int
         Surface samples per mesh for the surface scores.
     pictures : bool
@@ -87,11 +105,14 @@ class BunnyConfig:
     seed: int = 0
     resolution: float = 0.002
     block_size: float = 0.02
-    max_points_per_gp: int | None = 100
+    map_options: dict[str, Any] = dataclasses.field(default_factory=dict)
     train: bool = True
     train_blocks: int = 256
     block_update: bool = True
     whole_blocks: bool = True
+    poisson: bool = True
+    poisson_depth: int = 8
+    poisson_trim: float = 0.01
     band: float = 0.01
     variance_ratio: float = 4e-4 / 0.1078**2
     mesh_samples: int = 100_000

@@ -8,15 +8,33 @@ from collections.abc import Callable
 import numpy as np
 
 from ... import evaluation as ev
-from ...baselines import OctoMapBaseline
+from ...baselines import OctoMapBaseline, poisson_mesh
+from ...exceptions import MissingDependencyError
 from ...gpmap import GPMap
-from ...occupancy import fit_plsc, plsc
+from ...occupancy import default_plsc, fit_plsc, plsc
 from ...surface import marching_cubes_cells
 from ...types import Mesh, UpdateStats
 from .config import PAPER, BunnyConfig
 from .prepare import BunnyData
 
-__all__ = ["MapRun", "build_maps", "heldout_plsc", "insert_and_score", "totals", "train"]
+__all__ = [
+    "MapRun",
+    "build_maps",
+    "gp_map",
+    "heldout_plsc",
+    "insert_and_score",
+    "totals",
+    "train",
+]
+
+
+def gp_map(cfg: BunnyConfig, hp: dict, **extra) -> GPMap:
+    """An empty GP map of the run: the library's defaults, with ``cfg.map_options`` and
+    ``extra`` (the variants' differences) on top."""
+    options = {**cfg.map_options, **extra}
+    return GPMap(
+        resolution=cfg.resolution, block_size=cfg.block_size, hyperparameters=hp, **options
+    )
 
 
 def train(
@@ -31,16 +49,11 @@ def train(
     if not cfg.train:
         return hp, None
     say("training hyperparameters (sum of block log marginal likelihoods)")
-    probe = GPMap(
-        cfg.resolution,
-        cfg.block_size,
-        hyperparameters=hp,
-        max_points_per_gp=cfg.max_points_per_gp,
-        seed=cfg.seed,
+    fit = (
+        gp_map(cfg, hp)
+        .fit_hyperparameters([tuple(s) for s in data.scans], max_blocks=cfg.train_blocks)
+        .hyperparameter_fit_
     )
-    fit = probe.fit_hyperparameters(
-        [tuple(s) for s in data.scans], max_blocks=cfg.train_blocks
-    ).hyperparameter_fit_
     return fit.hyperparameters, {
         "hyperparameters": fit.hyperparameters,
         "seconds": fit.seconds,
@@ -54,19 +67,16 @@ def train(
 
 
 def build_maps(cfg: BunnyConfig, hp: dict) -> tuple[dict[str, GPMap], OctoMapBaseline]:
-    """Empty maps: ``{"gp_cell", "gp_block"?, "gp_cell_whole"?: GPMap}`` and OctoMap."""
-    common = dict(
-        resolution=cfg.resolution,
-        block_size=cfg.block_size,
-        hyperparameters=hp,
-        max_points_per_gp=cfg.max_points_per_gp,
-        seed=cfg.seed,
-    )
-    gps = {"gp_cell": GPMap(**common, update="cell")}
+    """Empty maps: ``{"gp_cell", "gp_block"?, "gp_cell_whole"?: GPMap}`` and OctoMap.
+
+    ``gp_cell`` is ``GPMap(resolution, block_size, hyperparameters=hp)`` with every
+    other setting at the library's default; the variants change one setting each.
+    """
+    gps = {"gp_cell": gp_map(cfg, hp)}
     if cfg.block_update:
-        gps["gp_block"] = GPMap(**common, update="block")
+        gps["gp_block"] = gp_map(cfg, hp, update="block")
     if cfg.whole_blocks:
-        gps["gp_cell_whole"] = GPMap(**{**common, "max_points_per_gp": None}, update="cell")
+        gps["gp_cell_whole"] = gp_map(cfg, hp, max_points_per_gp=None)
     return gps, OctoMapBaseline(cfg.resolution)
 
 
@@ -77,21 +87,24 @@ class MapRun:
     Attributes
     ----------
     per_scan : list of dict
-        Per scan: points, times of every map, occupancy scores and occupied-cell counts
-        on the band cells, surface scores of every mesh.
+        Per scan: points, times of every map, occupancy scores, occupied-cell counts and
+        uncertainty scores on the band cells, surface scores of every mesh.
     snapshots : list of dict
         Per scan, what the figures draw: OctoMap's occupied band cells (K, 3) and each
         GP map's occupied, low-variance cells with their variances ``((K, 3), (K,))``.
     probs : dict
         Occupancy (C,) of the band cells after the last scan, per map.
     meshes : dict
-        Mesh of every map after the last scan.
+        Mesh of every map (and of the Poisson peer) after the last scan.
+    poisson : dict
+        The Poisson peer's settings and last time, or ``{"skipped": reason}``.
     """
 
     per_scan: list[dict]
     snapshots: list[dict]
     probs: dict[str, np.ndarray]
     meshes: dict[str, Mesh]
+    poisson: dict
 
 
 def insert_and_score(
@@ -104,13 +117,19 @@ def insert_and_score(
 ) -> MapRun:
     """Insert the scans one by one into every map and score all maps after each scan.
 
-    ``threshold`` (m²): GP cells with a larger variance are left out of the meshes and
-    the pictures.
+    After each scan the Poisson peer meshes all the points inserted so far (the same
+    points and origins the GP maps got). ``threshold`` (m²): GP cells with a larger
+    variance are left out of the pictures and of the extra paper-threshold mesh.
     """
     band = data.band
     per_scan, snaps = [], []
     probs: dict[str, np.ndarray] = {}
     meshes: dict[str, Mesh] = {}
+    poisson: dict = (
+        {"depth": cfg.poisson_depth, "trimmed_quantile": cfg.poisson_trim}
+        if cfg.poisson
+        else {"skipped": "not asked for (poisson = False)"}
+    )
     n = len(data.scans)
     for t, scan in enumerate(data.scans):
         rec: dict = {"scan": scan.name, "points": len(scan.points)}
@@ -120,12 +139,22 @@ def insert_and_score(
             say(f"scan {t + 1}/{n} ({scan.name}): {name.replace('_', ' ')}")
             stats = m.update(scan.points, scan.origins).last_update_
             rec[name] = _gp_stats(stats, m.refresh())
+        pmeshes = {}
+        if "skipped" not in poisson:
+            say(f"scan {t + 1}/{n} ({scan.name}): Open3D Poisson")
+            pmeshes = _poisson(data.scans[: t + 1], poisson)
+            if pmeshes:
+                rec["poisson_seconds"] = poisson["seconds"]
         say(f"scan {t + 1}/{n} ({scan.name}): evaluation")
         probs = {"octomap": om.occupancy(band.xyz)}
         meshes = {"octomap": _octomap_mesh(band, probs["octomap"])}
+        rec["uncertainty"] = {}
         for name, m in gps.items():
             probs[name] = m.occupancy(band.xyz)
-            meshes[name] = m.mesh(variance_threshold=threshold)
+            meshes[name] = m.mesh()
+            rec["uncertainty"][name] = _uncertainty(m, band)
+        meshes["gp_cell_paper_threshold"] = gps["gp_cell"].mesh(variance_threshold=threshold)
+        meshes |= pmeshes
         rec["occupancy"] = {
             k: ev.occupancy_scores(p, band.occupied).as_dict() for k, p in probs.items()
         }
@@ -135,7 +164,37 @@ def insert_and_score(
         }
         per_scan.append(rec)
         snaps.append(_snapshot(gps, probs, band, threshold))
-    return MapRun(per_scan, snaps, probs, meshes)
+    return MapRun(per_scan, snaps, probs, meshes, poisson)
+
+
+def _poisson(scans: list, record: dict) -> dict[str, Mesh]:
+    """Poisson meshes of all points of ``scans``: ``{"poisson": untrimmed,
+    "poisson_trimmed": trimmed}`` (the second only when ``record["trimmed_quantile"]``
+    is above 0). Notes the times in ``record``; when Open3D is missing, notes why in
+    ``record["skipped"]`` and returns ``{}``."""
+    points = np.concatenate([s.points for s in scans])
+    origins = np.concatenate([s.origins for s in scans])
+    try:
+        mesh, seconds = poisson_mesh(points, origins, depth=record["depth"])
+    except MissingDependencyError as exc:
+        record.clear()
+        record["skipped"] = str(exc)
+        return {}
+    record.update(points=len(points), seconds=seconds)
+    meshes = {"poisson": mesh}
+    if (q := record["trimmed_quantile"]) > 0:
+        meshes["poisson_trimmed"], record["trimmed_seconds"] = poisson_mesh(
+            points, origins, depth=record["depth"], density_quantile=q
+        )
+    return meshes
+
+
+def _uncertainty(m: GPMap, band: ev.BandCells) -> dict:
+    """Interval coverage and NLPD of the map's posterior on the observed band cells."""
+    mean, var = m.predict(band.xyz)
+    return ev.uncertainty_scores(
+        mean, var, band.sd, unknown_variance=m.unknown_variance()
+    ).as_dict()
 
 
 def _gp_stats(s: UpdateStats, posterior_seconds: float) -> dict:
@@ -180,14 +239,17 @@ def _snapshot(gps: dict[str, GPMap], probs: dict, band: ev.BandCells, threshold:
 
 
 def heldout_plsc(m: GPMap, band: ev.BandCells, seed: int) -> dict:
-    """PLSC α, β fitted on a random half of the band cells, scored on the other half."""
+    """PLSC α, β fitted on a random half of the band cells (ground-truth labels, from
+    the fixed default start), scored on the other half: the best this field allows."""
     rng = np.random.default_rng(seed)
     half = rng.random(len(band.xyz)) < 0.5
     mean, var = m.predict(band.xyz)
+    a0, b0 = default_plsc(m.resolution)
+    s0 = m.prior_variance  # the map's PLSC form: β scaled by the explained variance
     alpha, beta = fit_plsc(
-        mean[half], var[half], band.occupied[half], alpha0=m.occupancy_alpha, beta0=m.occupancy_beta
+        mean[half], var[half], band.occupied[half], alpha0=a0, beta0=b0, prior_var=s0
     )
-    p = plsc(mean[~half], var[~half], alpha, beta)
+    p = plsc(mean[~half], var[~half], alpha, beta, prior_var=s0)
     scores = ev.occupancy_scores(p, band.occupied[~half]).as_dict()
     return scores | {"alpha": alpha, "beta": beta, "fitted_on_cells": int(half.sum())}
 

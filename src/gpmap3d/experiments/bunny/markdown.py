@@ -16,12 +16,37 @@ _HYPERPARAMETERS = {
 _SURFACE_COLUMNS = [
     "scan",
     "mesh",
-    "accuracy (mm)",
-    "completeness (mm)",
+    "accuracy, mean (mm)",
+    "accuracy, median (mm)",
+    "completeness, mean (mm)",
+    "completeness, median (mm)",
     "Chamfer-L1 (mm)",
     "F@1 mm",
     "F@2 mm",
     "faces",
+]
+_UNCERTAINTY_COLUMNS = [
+    "scan",
+    "map",
+    "observed",
+    "in 50% interval",
+    "in 90% interval",
+    "in 95% interval",
+    "NLPD (nats)",
+    "median σ (mm)",
+    "median error (mm)",
+]
+_SUMMARY_COLUMNS = [
+    "map",
+    "ROC AUC",
+    "F1",
+    "Brier",
+    "mesh accuracy, mean (mm)",
+    "median (mm)",
+    "F@1 mm",
+    "F@2 mm",
+    "in 95% interval",
+    "NLPD (nats)",
 ]
 _TIME_COLUMNS = [
     "scan",
@@ -45,16 +70,28 @@ _CAPTIONS = {
     "gp_cell": "GP map after each scan, coloured by variance (cf. Fig. 6c).",
     "block_vs_cell": "Block vs cell updates after four scans (cf. Fig. 7a–c).",
     "mesh": "GP mesh, cell updates, coloured by vertex variance (cf. Fig. 7d).",
-    "roc": "ROC curves of the three maps on the band cells.",
+    "roc": "ROC curves of the maps on the band cells.",
 }
 
 
 def report(r: dict) -> Report:
     """The report of the results ``r`` (the contents of ``results.json``)."""
-    maps = [k for k in LABELS if k in r["final"]["occupancy"]]
-    rep = Report("Stanford Bunny: GP map vs OctoMap (Kim & Kim 2014, Sec. 7)")
+    final = r["final"]
+    maps = [k for k in LABELS if k in final["occupancy"]]
+    meshes = [k for k in LABELS if k in final["surface"]]
+    rep = Report("Stanford Bunny: GP map vs OctoMap and Poisson (Kim & Kim 2014, Sec. 7)")
     rep.machine(r["machine"], r["seconds"])
     rep.paragraph(_protocol(r))
+    rep.section(f"Summary after all {len(r['per_scan'])} scans")
+    rep.table(_SUMMARY_COLUMNS, [_summary_row(final, k) for k in meshes])
+    rep.paragraph(
+        "Occupancy on the band cells (p > 0.5 is occupied); mesh distances from the mesh "
+        "to the zippered mesh; the 95% interval and NLPD of the signed distance on the band "
+        "cells each GP map has observed. The headline row is `GPMap(resolution, block_size, "
+        "hyperparameters=…)` with every other setting at the library's default, meshed by "
+        "`mesh()` with its default threshold.",
+        _poisson_sentence(r["poisson"]),
+    )
     rep.section("Hyperparameters")
     hp = {"paper": PAPER["hyperparameters"], "this run": r["hyperparameters"]}
     rep.parameters(hp, _HYPERPARAMETERS)
@@ -65,25 +102,32 @@ def report(r: dict) -> Report:
             f"paper's values to {tr['lml_trained']:.1f} ({tr['iterations']} L-BFGS-B iterations)."
         )
     rep.paragraph(
-        f"Variance threshold for pictures and GP meshes: {r['variance_threshold']:.3g} m² "
-        f"(the paper's 4e-4 m² relative to its prior σ_f², applied to this run's prior)."
+        f"Variance threshold of the pictures and of the extra paper-threshold mesh: "
+        f"{r['variance_threshold']:.3g} m² (the paper's 4e-4 m² relative to its prior σ_f², "
+        "applied to this run's prior)."
     )
     rep.section("Occupancy after each scan (band cells)")
     rep.table(
         ["scan", "map", "ROC AUC", "accuracy", "F1", "Brier", "known"],
         [_occupancy_row(s, k) for s in r["per_scan"] for k in maps],
     )
-    cal = r["final"]["occupancy_gp_cell_heldout_plsc"]
+    rep.paragraph(_plsc_sentence(final["occupancy_gp_cell_heldout_plsc"], r["gp_map_settings"]))
+    rep.section("Uncertainty after each scan (observed band cells)")
+    rep.table(
+        _UNCERTAINTY_COLUMNS,
+        [_uncertainty_row(s, k) for s in r["per_scan"] for k in maps if k in s["uncertainty"]],
+    )
     rep.paragraph(
-        f"PLSC fitted on a random half of the band cells (α = {cal['alpha']:.4g}, "
-        f"β = {cal['beta']:.4g}) and scored on the other half, GP cell map after all scans: "
-        f"AUC {cal['auc']:.3f}, accuracy {cal['accuracy']:.3f}, F1 {cal['f1']:.3f}, "
-        f"Brier {cal['brier']:.3f}. The tables above use the defaults (α = 10/resolution, β = 0)."
+        "Observed: band cells whose variance is below the map's unknown threshold "
+        "(`GPMap.unknown_variance()`); the other columns are over those cells. A calibrated "
+        "posterior holds about 50%, 90% and 95% of the true signed distances in its central "
+        "50%, 90% and 95% intervals (mean ± 0.674 σ, 1.645 σ, 1.960 σ). NLPD: the mean of "
+        "−log N(truth; mean, var) with distances in metres (lower is better)."
     )
     rep.section("Surface after each scan (against the zippered mesh)")
     rep.table(
         _SURFACE_COLUMNS,
-        [_surface_row(s, k) for s in r["per_scan"] for k in maps],
+        [_surface_row(s, k) for s in r["per_scan"] for k in LABELS if k in s["surface"]],
     )
     rep.section("Run times (cf. the paper's Table 2)")
     rep.paragraph(
@@ -96,19 +140,63 @@ def report(r: dict) -> Report:
 
 
 def _protocol(r: dict) -> str:
-    c = r["config"]
+    c, g = r["config"], r["gp_map_settings"]
+    settings = ", ".join(
+        f"{k} = {v}"
+        for k, v in g.items()
+        if k not in ("resolution", "block_size", "hyperparameters")
+    )
     return (
         f"Scans {', '.join(c['scans'])}, seeded {c['frac']:.0%} subsample (seed {c['seed']}): "
         + ", ".join(str(s["points"]) for s in r["per_scan"])
         + " points (paper: "
         + ", ".join(map(str, PAPER["points"]))
         + "). Cells "
-        f"{c['resolution'] * 1e3:g} mm, blocks {c['block_size'] * 1e2:g} cm, chunks of at most "
-        f"{c['max_points_per_gp']} points. Sensor origins: per point, estimated (see "
+        f"{c['resolution'] * 1e3:g} mm, blocks {c['block_size'] * 1e2:g} cm. GP map settings "
+        f"after the run: {settings}. Sensor origins: per point, estimated (see "
         "`gpmap3d.datasets.stanford`). Evaluation: "
         f"{r['band']['cells']} cells within {c['band'] * 1e2:g} cm of the zippered surface "
         f"({r['band']['occupied']} occupied)."
     )
+
+
+def _poisson_sentence(p: dict) -> str:
+    if "skipped" in p:
+        return f"Open3D Poisson: skipped ({p['skipped']})."
+    return (
+        f"Open3D Poisson: screened Poisson reconstruction at depth {p['depth']} of the same "
+        f"{p['points']} points, normals from Open3D's 30 nearest neighbours oriented towards "
+        f"each point's sensor origin, no density trimming; {p['seconds']:.2f} s for the last "
+        "scan (normals and reconstruction). It has no variance and no occupancy."
+        + (
+            f" The trimmed row removes the vertices below the {p['trimmed_quantile']:.0%} "
+            "quantile of the Poisson density (the value of Open3D's tutorial, not tuned here)."
+            if p.get("trimmed_quantile", 0) > 0
+            else ""
+        )
+    )
+
+
+def _plsc_sentence(cal: dict, settings: dict) -> str:
+    a, b = settings.get("occupancy_alpha"), settings.get("occupancy_beta")
+    numbers = all(isinstance(x, int | float) for x in (a, b))
+    used = f"α = {a:.4g}, β = {b:.4g}" if numbers else "the map's default"
+    return (
+        f"PLSC fitted with the ground-truth labels of a random half of the band cells "
+        f"(α = {cal['alpha']:.4g}, β = {cal['beta']:.4g}) and scored on the other half, GP "
+        f"map with the library defaults after all scans: AUC {cal['auc']:.3f}, accuracy "
+        f"{cal['accuracy']:.3f}, F1 {cal['f1']:.3f}, Brier {cal['brier']:.3f} (a bound, as "
+        f"it uses the truth). The tables use the map's own PLSC ({used})."
+    )
+
+
+def _summary_row(final: dict, k: str) -> list[str]:
+    o, u, m = final["occupancy"].get(k), final["uncertainty"].get(k), final["surface"][k]
+    occ = [fmt(o[q]) for q in ("auc", "f1", "brier")] if o else ["–"] * 3
+    mm = [fmt(m[q] * 1e3, ".2f") for q in ("accuracy", "accuracy_median")]
+    unc = [fmt(u["coverage95"], ".2%"), fmt(u["nlpd"], ".2f")] if u else ["–"] * 2
+    label = "OctoMap (mesh: marching cubes of p > 0.5)" if k == "octomap" else LABELS[k]
+    return [label, *occ, *mm, fmt(m["fscore"]["1mm"]), fmt(m["fscore"]["2mm"]), *unc]
 
 
 def _occupancy_row(s: dict, k: str) -> list[str]:
@@ -117,10 +205,25 @@ def _occupancy_row(s: dict, k: str) -> list[str]:
     return [s["scan"], LABELS[k], *scores, f"{o['known_fraction']:.0%}"]
 
 
+def _uncertainty_row(s: dict, k: str) -> list[str]:
+    u = s["uncertainty"][k]
+    cover = [fmt(u[q], ".2%") for q in ("coverage50", "coverage90", "coverage95")]
+    mm = [fmt(u[q] * 1e3, ".3f") for q in ("std_median", "error_median")]
+    return [
+        s["scan"],
+        LABELS[k],
+        f"{u['observed_fraction']:.0%}",
+        *cover,
+        fmt(u["nlpd"], ".2f"),
+        *mm,
+    ]
+
+
 def _surface_row(s: dict, k: str) -> list[str]:
     m = s["surface"][k]
     label = "OctoMap, marching cubes of p > 0.5" if k == "octomap" else LABELS[k]
-    mm = [fmt(m[q] * 1e3, ".2f") for q in ("accuracy", "completeness", "chamfer_l1")]
+    keys = ("accuracy", "accuracy_median", "completeness", "completeness_median", "chamfer_l1")
+    mm = [fmt(m[q] * 1e3, ".2f") for q in keys]
     return [s["scan"], label, *mm, fmt(m["fscore"]["1mm"]), fmt(m["fscore"]["2mm"]), m["faces"]]
 
 

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..._machine import describe
+from ...io.mapfile import map_params
 from .config import PAPER, BunnyConfig
 from .figures import figures
 from .mapping import build_maps, heldout_plsc, insert_and_score, totals, train
@@ -30,9 +31,12 @@ def run_bunny(cfg: BunnyConfig, progress: Callable[[str], None] | None = None) -
     -------
     dict
         The contents of ``results.json``: ``config``, ``machine``, ``paper``,
-        ``hyperparameters``, ``training``, ``variance_threshold``, ``band``,
-        ``per_scan`` (times and scores after each scan), ``final`` (the scores after
-        the last scan), ``totals`` (times), ``seconds`` and, with pictures, ``figures``.
+        ``hyperparameters``, ``training``, ``gp_map_settings`` (the constructor arguments
+        of the headline map after the run), ``variance_threshold`` (the paper's, for the
+        pictures and the extra mesh), ``band``, ``poisson`` (the peer's settings and
+        time, or why it was skipped), ``per_scan`` (times and scores after each scan),
+        ``final`` (the scores after the last scan), ``totals`` (times), ``seconds`` and,
+        with pictures, ``figures``.
     """
     say = progress or (lambda msg: None)
     out = Path(cfg.out)
@@ -57,6 +61,7 @@ def run_bunny(cfg: BunnyConfig, progress: Callable[[str], None] | None = None) -
         "paper": PAPER,
         "hyperparameters": hp,
         "training": fit_info,
+        "gp_map_settings": map_params(gps["gp_cell"]),
         "variance_threshold": threshold,
         "band": {
             "cells": len(data.band.xyz),
@@ -64,9 +69,11 @@ def run_bunny(cfg: BunnyConfig, progress: Callable[[str], None] | None = None) -
             "band_m": cfg.band,
         },
         "per_scan": run.per_scan,
+        "poisson": run.poisson,
         "final": {
             "occupancy": final["occupancy"],
             "surface": final["surface"],
+            "uncertainty": final["uncertainty"],
             "occupancy_gp_cell_heldout_plsc": heldout_plsc(gps["gp_cell"], data.band, cfg.seed),
         },
         "totals": totals(run.per_scan, gps),

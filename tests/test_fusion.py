@@ -84,7 +84,7 @@ def test_fusion_equals_naive_reference(small_scans, fusion, chunking):
 
 def test_defaults_and_block_updates():
     m = GPMap()
-    assert (m.fusion, m.chunking) == ("rbcm", "compact")
+    assert (m.fusion, m.chunking) == ("bcm", "compact")
     assert GPMap(update="block").fusion == "bcm"
     with pytest.raises(InputError, match="fusion"):
         GPMap(update="block", fusion="rbcm")

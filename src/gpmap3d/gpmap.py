@@ -78,11 +78,10 @@ class GPMap(MapFiles):
         PLSC parameters, fixed. If both are None (default) they are fitted to the cells
         the scans label themselves (free before each hit, occupied just behind it;
         :class:`~gpmap3d.occupancy.SelfCalibration`), kept up to date as scans arrive.
-    fusion : {"rbcm", "bcm", "gpoe"}, optional
+    fusion : {"bcm", "rbcm", "gpoe"}
         How the chunks' predictions of a cell are fused (:data:`~gpmap3d.engine.FUSIONS`):
-        the robust BCM by default with cell updates (better calibrated on the bunny:
-        95% intervals hold 93% of the true distances, against 99.7% for the BCM), the
-        paper's BCM with block updates (the only one they support).
+        the paper's BCM (default; the best on held-out data, la3dm), the robust BCM or
+        the generalised product of experts; the latter two with ``update="cell"`` only.
     chunking : {"compact", "random"}
         How an extended block above ``max_points_per_gp`` is split: into spatially
         compact runs of its points (Morton order; default) or at random (the paper's).
@@ -123,7 +122,7 @@ class GPMap(MapFiles):
         update: str = "cell",
         seed: int = 0,
         *,
-        fusion: str | None = None,
+        fusion: str = "bcm",
         chunking: str = "compact",
         occupancy_alpha: float | None = None,
         occupancy_beta: float | None = None,
@@ -139,8 +138,6 @@ class GPMap(MapFiles):
             None if max_points_per_gp is None else check_int(max_points_per_gp, "max_points_per_gp")
         )
         self.update_mode = check_choice(update, "update", ("cell", "block"))
-        if fusion is None:
-            fusion = "rbcm" if self.update_mode == "cell" else "bcm"
         self.fusion = check_choice(fusion, "fusion", FUSIONS)
         if self.update_mode == "block" and self.fusion != "bcm":
             raise InputError(

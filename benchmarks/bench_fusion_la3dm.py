@@ -1,0 +1,63 @@
+"""Fusion and chunking rules on held-out data (issue 12): the la3dm world, trained hyperparameters.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_fusion_la3dm.py '[{}, {"fusion": "rbcm"}]'
+
+Maps the 8 mapped scans of la3dm ``sim_structured`` (0.1 m cells, 1 m blocks, gap 0.1 m,
+the hyperparameters trained by ``gpmap3d la3dm``: σ_f 0.2115, ℓ_m 2.055, ℓ_s 2.148,
+σ_n 0.0317) with each variant of ``GPMap`` keyword arguments and prints ROC AUC, F1 and
+Brier on the held-out rays' labels of ``bench_la3dm.py``: with the map's own
+(self-calibrated) PLSC and after ``fit_occupancy`` on labels from the mapped scans.
+"""
+
+import json
+import sys
+import time
+
+from gpmap3d import GPMap
+from gpmap3d import evaluation as ev
+from gpmap3d.datasets.la3dm import load_la3dm, within_range
+from gpmap3d.experiments.la3dm import LA3DMConfig, _mapped_scans, heldout_labels
+
+cfg = LA3DMConfig(data="../shared/data/la3dm", out="")
+scans = load_la3dm(cfg.data, cfg.world)
+numbers = _mapped_scans(cfg, len(scans))
+held = [within_range(s, cfg.max_range) for i, s in enumerate(scans, 1) if i in cfg.heldout]
+gp_scans = [within_range(scans[i - 1], cfg.max_range) for i in numbers]
+xyz, labels = heldout_labels(held, 2 * cfg.resolution, seed=cfg.seed)
+cal_xyz, cal_labels = heldout_labels(gp_scans, 2 * cfg.resolution, seed=cfg.seed + 1)
+hp = {"sigma_f": 0.2115, "ell_m": 2.055, "ell_s": 2.148, "noise_std": 0.0317}
+for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
+    m = GPMap(resolution=0.1, block_size=1.0, gap=0.1, hyperparameters=hp, **kw)
+    t = time.perf_counter()
+    for s in gp_scans:
+        m.update(s.points, s.origins)
+    sec = time.perf_counter() - t
+    s0 = ev.occupancy_scores(m.occupancy(xyz), labels)
+    a, b = m.occupancy_alpha, m.occupancy_beta
+    m.fit_occupancy(cal_xyz, cal_labels)
+    s1 = ev.occupancy_scores(m.occupancy(xyz), labels)
+    print(
+        json.dumps(
+            {
+                "kw": kw,
+                "sec": round(sec, 1),
+                "own": [
+                    round(s0.auc, 4),
+                    round(s0.f1, 4),
+                    round(s0.brier, 4),
+                    round(a, 2),
+                    round(b, 3),
+                ],
+                "labels_cal": [
+                    round(s1.auc, 4),
+                    round(s1.f1, 4),
+                    round(s1.brier, 4),
+                    round(m.occupancy_alpha, 2),
+                    round(m.occupancy_beta, 3),
+                ],
+            }
+        ),
+        flush=True,
+    )

@@ -20,11 +20,11 @@ from ..types import Mesh
 
 __all__ = ["DEMO_MAX_POINTS_PER_GP", "SCENE_DESCRIPTION", "mesh_error", "run_demo"]
 
-#: The demo maps whole extended blocks (no chunking), unlike the library default of 100.
-#: On this scene random 100-point chunks fused by the BCM leave small ghost surfaces in
-#: free space, about 2 cm in front of real ones, at the same cost (README, "What we
-#: measured about chunking").
-DEMO_MAX_POINTS_PER_GP: int | None = None
+#: The demo uses the library's chunk cap. It used to map whole extended blocks, because
+#: *random* 100-point chunks left small ghost surfaces on this scene; the default compact
+#: chunks give the same mesh as whole blocks here, faster (README, "How the defaults were
+#: chosen").
+DEMO_MAX_POINTS_PER_GP: int | None = 100
 
 SCENE_DESCRIPTION = "built-in demo scene (sphere, box, cylinder)"
 

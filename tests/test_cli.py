@@ -65,7 +65,7 @@ def test_console_script_and_python_m(monkeypatch, capsys):
 
 
 def test_parser_map_defaults_are_the_gpmap_defaults():
-    """The map options default to GPMap's constructor; the demo differs only in chunking."""
+    """The map options default to GPMap's constructor, the demo's too."""
     ref = GPMap()
     assert ref.hyperparameters == {  # the README's table
         "sigma_f": 0.1078,
@@ -73,10 +73,12 @@ def test_parser_map_defaults_are_the_gpmap_defaults():
         "ell_s": 0.06704,
         "noise_std": 2.616e-4,
     }
-    for argv, cap in ((["map", "s.ply"], ref.max_points_per_gp), (["demo"], None)):
+    for argv, cap in ((["map", "s.ply"], ref.max_points_per_gp), (["demo"], ref.max_points_per_gp)):
         a = parser().parse_args([*argv, "--out", "o"])
-        got = (a.resolution, a.block_size, a.kernel, a.gap, a.update, a.seed, a.device, a.dtype)
+        got = (a.resolution, a.block_size, a.kernel, a.gap, a.update, a.fusion, a.chunking)
+        got += (a.seed, a.device, a.dtype)
         want = (ref.resolution, ref.block_size, ref.kernel.spec, ref.gap, ref.update_mode)
+        want += (ref.fusion, ref.chunking)
         want += (ref.seed, str(ref.device), str(ref.dtype).removeprefix("torch."))
         assert got == want, argv
         assert {k: getattr(a, k) for k in ref.hyperparameters} == ref.hyperparameters

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..experiments.demo import DEMO_MAX_POINTS_PER_GP, run_demo
+from ..experiments.demo import run_demo
 from .map import print_summary
 from .options import (
     MAPPING_FILES,
@@ -45,7 +45,7 @@ def add_parser(sub) -> None:
         default=d["noise_std"],
         help="range noise std, m (default %(default)s)",
     )
-    map_options(p, max_points_per_gp=DEMO_MAX_POINTS_PER_GP)
+    map_options(p)
 
 
 def run(args: argparse.Namespace) -> int:

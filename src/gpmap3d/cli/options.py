@@ -14,6 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from .._validation import check_device, check_output_dir, check_output_file
+from ..blocks import CHUNKINGS
+from ..engine import FUSIONS
 from ..exceptions import FileFormatError, InputError
 from ..gpis.objects import load_object
 from ..gpmap import GPMap
@@ -211,6 +213,8 @@ def map_options(p: argparse.ArgumentParser, **overrides: Any) -> None:
     opt("gap", "hit-to-empty-point distance, m", type=positive)
     opt("max_points_per_gp", "largest local GP, or 'none'", type=cap)
     opt("update", "BCM update", choices=("cell", "block"))
+    opt("fusion", "fusion of the chunks' predictions", choices=FUSIONS)
+    opt("chunking", "split of large extended blocks", choices=CHUNKINGS)
     opt("seed", "random seed", type=natural)
     opt("device", "torch device: cpu or cuda[:N]", type=device)
     g.add_argument("--dtype", choices=("float64", "float32"), default=d["dtype"])
@@ -233,6 +237,8 @@ def map_params(args: argparse.Namespace) -> dict[str, Any]:
         "gap": args.gap,
         "max_points_per_gp": args.max_points_per_gp,
         "update": args.update,
+        "fusion": args.fusion,
+        "chunking": args.chunking,
         "seed": args.seed,
         "device": args.device,
         "dtype": args.dtype,

@@ -18,13 +18,8 @@ from ..datasets import synthetic
 from ..outputs import run_mapping
 from ..types import Mesh
 
-__all__ = ["DEMO_MAX_POINTS_PER_GP", "SCENE_DESCRIPTION", "mesh_error", "run_demo"]
+__all__ = ["SCENE_DESCRIPTION", "mesh_error", "run_demo"]
 
-#: The demo uses the library's chunk cap. It used to map whole extended blocks, because
-#: *random* 100-point chunks left small ghost surfaces on this scene; the default compact
-#: chunks give the same mesh as whole blocks here, faster (README, "How the defaults were
-#: chosen").
-DEMO_MAX_POINTS_PER_GP: int | None = 100
 
 SCENE_DESCRIPTION = "built-in demo scene (sphere, box, cylinder)"
 
@@ -83,8 +78,7 @@ def run_demo(
     seed : int
         Seeds the scan noise, and the map's chunking unless ``params`` sets ``seed``.
     params : mapping, optional
-        :class:`~gpmap3d.GPMap` constructor arguments; the defaults are the map's,
-        except ``max_points_per_gp`` (:data:`DEMO_MAX_POINTS_PER_GP`).
+        :class:`~gpmap3d.GPMap` constructor arguments; the defaults are the map's.
     fit : bool
         Train the hyperparameters on the scans first.
     pictures : bool
@@ -100,7 +94,7 @@ def run_demo(
         The summary of :func:`~gpmap3d.outputs.write_map_outputs` plus ``mesh_error_m``
         (:func:`mesh_error`), as written to ``summary.json``.
     """
-    params = {"max_points_per_gp": DEMO_MAX_POINTS_PER_GP, "seed": seed, **(params or {})}
+    params = {"seed": seed, **(params or {})}
     if config is None:
         config = {"n_scans": n_scans, "n_rays": n_rays, "noise_std": noise_std, **params}
         config["fit"] = fit

@@ -21,8 +21,6 @@ import json
 import sys
 import time
 
-import numpy as np
-
 from gpmap3d import GPMap
 from gpmap3d import evaluation as ev
 from gpmap3d.experiments.bunny.config import PAPER, BunnyConfig

@@ -59,6 +59,10 @@ class Settings:
         (:mod:`gpmap3d.ckernel`) where it is built and the CPU has AVX2 and FMA; False
         forces the torch formula. Read by :mod:`gpmap3d.kernels` at every kernel call
         (:func:`gpmap3d.kernels.covariance_backend` says which one runs).
+    threads : int or None
+        Threads that compute a map update's batches of local GPs on the CPU, each with
+        one torch intra-op thread (:mod:`gpmap3d.threads`); None (default): torch's
+        intra-op thread count of the calling thread, ``torch.get_num_threads()``.
     """
 
     jitter_start: float = 1e-12
@@ -72,6 +76,7 @@ class Settings:
     max_grid_bytes: int = 4 * 2**30
     dask_timeout: float = 10.0
     compiled_kernel: bool = True
+    threads: int | None = None
 
 
 settings = Settings()

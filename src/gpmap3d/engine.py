@@ -14,6 +14,7 @@ its factor are shared, and the numbers stay small.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import time
@@ -22,7 +23,7 @@ from collections.abc import Iterator, Mapping
 import numpy as np
 import torch
 
-from . import localgp
+from . import localgp, threads
 from .blocks import BlockGrid, Chunks, decode
 from .distributed import run_in_order
 from .kernels import Grid, Kernel
@@ -199,17 +200,34 @@ def _block_batch(p: ScanProblem, idx: np.ndarray, L0: torch.Tensor):
 def _run_batches(p: ScanProblem, nbytes, fn, *args, executor=None) -> Iterator:
     """Apply ``fn(problem, chunk_idx, *args)`` to every batch of ``p``'s chunks, in order.
 
-    Locally, one batch at a time (bounded memory). With a Dask client, the batches go
-    to tasks that hold only their own chunks' data (:meth:`ScanProblem.subset`, which
-    gathers the same values), through :func:`~gpmap3d.distributed.run_in_order`.
+    On the CPU, the batches run on :func:`~gpmap3d.threads.worker_count` threads with
+    one torch intra-op thread each, and come back in plan order
+    (:func:`gpmap3d.threads.ordered`): the caller sums them in the same order for any
+    thread count, so the map is bit-identical. The calling thread also computes with
+    one intra-op thread until the generator ends (:func:`gpmap3d.threads.intra_op`;
+    the sums over the results run there). At most a few batches are in flight
+    (bounded memory). The last element of ``fn``'s result, its seconds, becomes the
+    time the caller waited for that batch, so the seconds add up to wall time. With
+    a Dask client, the batches go to tasks that hold only their own chunks' data
+    (:meth:`ScanProblem.subset`, which gathers the same values), through
+    :func:`~gpmap3d.distributed.run_in_order`.
     """
     plan = list(localgp.batch_plan(p.chunks.sizes, nbytes))
-    if executor is None:
-        for idx in plan:
-            yield fn(p, idx, *args)
+    if executor is not None:
+        subs = [p.subset(idx) for idx in plan]
+        yield from run_in_order(executor, _whole, subs, (fn, *args))
         return
-    subs = [p.subset(idx) for idx in plan]
-    yield from run_in_order(executor, _whole, subs, (fn, *args))
+    cpu = p.X.device.type == "cpu"
+    workers = threads.worker_count() if cpu else 1
+    p.cells  # noqa: B018 - the shared cached property, built once before the threads start
+    with (
+        threads.intra_op(1) if cpu else contextlib.nullcontext(),
+        contextlib.closing(threads.ordered(lambda i: fn(p, i, *args), plan, workers)) as results,
+    ):
+        t0 = time.perf_counter()
+        for result in results:
+            yield (*result[:-1], time.perf_counter() - t0)
+            t0 = time.perf_counter()
 
 
 def _whole(sub: ScanProblem, fn, *args):

@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/suite.py --data ../shared/data/stanford_bunny --out bench_out \\
-        [--repeats 3] [--no-block] [--no-scaling]
+        [--repeats 3] [--no-block] [--no-scaling] [--no-load] [--load-runs 5]
 
 Measures, on the paper's protocol (bun000/090/180/270, 10%, 2 mm cells, 2 cm blocks,
 100-point chunks, the hyperparameters trained in issue 3):
@@ -15,7 +15,11 @@ Measures, on the paper's protocol (bun000/090/180/270, 10%, 2 mm cells, 2 cm blo
 5. memory: peak RSS of each configuration in a fresh process, and the map state's bytes
    per predicted cell;
 6. scaling: time and peak memory against the number of hit points (10, 20, 40, 80%) and
-   against the mapped volume (1, 2, 4, 8 bunnies side by side), with plots.
+   against the mapped volume (1, 2, 4, 8 bunnies side by side), with plots;
+7. under load (issue 13, ``bench_load.py``): the cell map with the paper's
+   hyperparameters ``--load-runs`` times alone, next to a multithreaded torch loop and
+   next to a second gpmap3d map (median, max, the competitor's own slowdown), and with
+   1 and 2 threads.
 
 Every ratio is against OctoMap measured in the same process on the same scans. Writes
 ``results.json``, ``report.md``, ``scaling_points.png`` and ``scaling_volume.png``.
@@ -161,6 +165,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-block", action="store_true")
     ap.add_argument("--no-scaling", action="store_true")
+    ap.add_argument("--no-load", action="store_true", help="skip the under-load rows")
+    ap.add_argument("--load-runs", type=int, default=5)
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -248,6 +254,12 @@ def main(argv=None) -> int:
         _scaling_plot(
             out / "scaling_volume.png", res["scaling_volume"], "copies", "bunnies (mapped volume)"
         )
+    # 7. Under load, and threads.
+    if not args.no_load:
+        from bench_load import measure as measure_load
+
+        say("under load")
+        res["load"] = measure_load(args.data, args.load_runs, say=say)
     res["seconds"] = time.perf_counter() - t_start
     (out / "results.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
     report = _report(res)
@@ -262,7 +274,8 @@ def _report(r: dict) -> str:
         "# Performance suite",
         "",
         f"Machine: {mc['nproc']} cores, {mc['cpu']}, Python {mc['python']}, torch "
-        f"{mc['torch']} ({mc['torch_threads']} threads), GPU: {mc['cuda'] or 'none'}. "
+        f"{mc['torch']} ({mc['torch_threads']} torch threads, {mc.get('map_threads', '?')} map "
+        f"threads), GPU: {mc['cuda'] or 'none'}. "
         f"Whole suite: {r['seconds'] / 60:.1f} min.",
         "",
         "| what | runs (s) | median (s) | / OctoMap (same run) | paper (s) | paper / OctoMap |",
@@ -300,6 +313,10 @@ def _report(r: dict) -> str:
             f"| {k} | {v['peak_rss_mb']:.0f} | {v['peak_rss_mb'] - v['baseline_rss_mb']:.0f} | "
             f"{state} |"
         )
+    if "load" in r:
+        from bench_load import report as load_report
+
+        lines += ["", "Under load (issue 13; paper hyperparameters):", "", load_report(r["load"])]
     for key, title in (("scaling_points", "hit points"), ("scaling_volume", "mapped volume")):
         if key not in r:
             continue

@@ -62,8 +62,10 @@ class GPMap(MapFiles):
         Covariance function, e.g. ``"matern32*sparse"`` (default), ``"matern52"``, ``"se"``,
         ``"sparse"``, ``"thinplate"``, or a :class:`~gpmap3d.kernels.Kernel`.
     hyperparameters : dict, optional
-        ``sigma_f``, ``ell_m``, ``ell_s``, ``noise_std``; missing ones take the paper's
-        bunny values (0.1078, 0.05894, 0.06704, 2.616e-4).
+        ``sigma_f``, ``ell_m``, ``ell_s``, ``noise_std``; missing ones take
+        :meth:`Hyperparameters.for_grid <gpmap3d.hyperparameters.Hyperparameters.for_grid>`:
+        the paper's bunny values (0.1078, 0.05894, 0.06704, 2.616e-4 at 2 mm cells,
+        2 cm blocks, 1 mm gap) scaled to the grid.
     gap : float
         Distance from each hit to its virtual empty point, metres (default 0.001).
     max_points_per_gp : int or None
@@ -132,8 +134,12 @@ class GPMap(MapFiles):
     ) -> None:
         self.grid = BlockGrid(resolution, block_size)
         self.kernel = make_kernel(kernel)
-        self._hp = Hyperparameters.from_any(hyperparameters)
         self.gap = check_positive(gap, "gap")
+        # Missing values come from the paper's bunny values scaled to this grid.
+        base = Hyperparameters.for_grid(self.grid.resolution, self.grid.block_size, self.gap)
+        if not isinstance(hyperparameters, Hyperparameters):
+            hyperparameters = {**base.to_dict(), **dict(hyperparameters or {})}
+        self._hp = Hyperparameters.from_any(hyperparameters)
         self.max_points_per_gp = (
             None if max_points_per_gp is None else check_int(max_points_per_gp, "max_points_per_gp")
         )
@@ -470,6 +476,7 @@ class GPMap(MapFiles):
             grid=self.grid,
             gap=self.gap,
             max_points_per_gp=self.max_points_per_gp,
+            chunking=self.chunking,
             device=self.device,
             dtype=self.dtype,
             **options,

@@ -129,8 +129,10 @@ def test_demo_writes_all_outputs_and_a_closed_accurate_mesh(tmp_path, capsys):
             "demo",
             "--out",
             str(out),
+            # 60² rays: at 40² the mesh cut (field std ≤ 2 cells) opens holes where the
+            # shapes' undersides are seen by few rays (measured); the demo uses 80².
             "--rays",
-            "40",
+            "60",
             "--resolution",
             "0.004",
             "--max-points-per-gp",

@@ -3,22 +3,24 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_load.py --data ../shared/data/stanford_bunny \\
-        --out /tmp/bench_load.json [--runs 5] [--thread-runs 3] [--legacy]
+        --out /tmp/bench_load.json [--runs 5] [--thread-runs 3] \\
+        [--phases unloaded,torch,gpmap,threads,legacy,legacy_load]
 
 Times the bunny's cell path (``GPMap(0.002, 0.02, hyperparameters=<the paper's>)``, the
-library's defaults otherwise, over the four paper scans at 10%, seed 0):
+library's defaults otherwise, over the four paper scans at 10%, seed 0), in the phases
+asked for (default: the first four):
 
-1. ``--runs`` times alone (the unloaded median and max);
-2. ``--runs`` times while a competing process, started here, runs in a loop: ``torch``,
-   200×200 float64 matrix products and Cholesky factorisations with 1 ms sleeps
-   (torch's default threads, i.e. multithreaded BLAS), then ``gpmap``, a second
-   gpmap3d map (the bunny at 2%, library defaults) updated scan after scan;
-3. the threads row: ``--thread-runs`` runs each with ``config.settings.threads`` 1 and 2,
-   interleaved (the speed-up of two threads over one);
-4. with ``--legacy``, the same runs as 1 with the policy before issue 13 (batches one
-   after another in the calling thread with torch's own intra-op threads), for
-   "unloaded no slower than today"; ``--legacy-load`` also runs it next to the torch
-   competitor (minutes: this is the configuration that stalled).
+- ``unloaded``: ``--runs`` times alone (median and max);
+- ``torch``, ``gpmap``: ``--runs`` times while a competing process, started here, runs
+  in a loop: 200×200 float64 matrix products and Cholesky factorisations with 1 ms
+  sleeps on torch's default threads (multithreaded BLAS), or a second gpmap3d map (the
+  bunny at 2%, library defaults) updated scan after scan;
+- ``threads``: ``--thread-runs`` runs each with ``config.settings.threads`` 1 and 2,
+  interleaved (the speed-up of two threads over one);
+- ``legacy``: the ``unloaded`` runs with the policy before issue 13 (batches one after
+  another in the calling thread, torch's own intra-op threads), for "unloaded no slower
+  than today"; ``legacy_load``: the same next to the torch loop (minutes: this is the
+  configuration that stalled).
 
 Each competitor counts the work it completes; its slowdown is its rate alone (measured
 first, for ``--alone`` seconds, while this process sleeps) over its rate while the map
@@ -156,20 +158,31 @@ def _load() -> float:
     return round(os.getloadavg()[0], 2)
 
 
+PHASES = ("unloaded", "torch", "gpmap", "threads", "legacy", "legacy_load")
+
+
 def measure(
     data: str,
     runs: int = 5,
     thread_runs: int = 3,
     alone: float = 5.0,
-    legacy: bool = False,
-    legacy_load: bool = False,
+    phases=("unloaded", "torch", "gpmap", "threads"),
     frac: float = 0.1,
     say=print,
 ) -> dict:
-    """All phases; returns a JSON-ready dict (see the module docstring)."""
+    """The ``phases`` (of :data:`PHASES`), in that order; a JSON-ready dict.
+
+    "unloaded", "torch" and "gpmap" time the map ``runs`` times alone and next to each
+    competitor; "threads" times it ``thread_runs`` times with 1 and 2 threads,
+    interleaved; "legacy" (and "legacy_load", next to the torch loop) with the thread
+    policy before issue 13 (:func:`legacy_policy`).
+    """
+    unknown = set(phases) - set(PHASES)
+    if unknown:
+        raise ValueError(f"unknown phases {sorted(unknown)}; choose from {PHASES}")
     scans = load_scans(data, frac)
     cell_map_seconds(scans[:1])  # warm-up: first-call costs of torch and the loaders
-    res: dict = {"machine": describe(), "map": {**MAP, "frac": frac, "scans": 4}}
+    res: dict = {"machine": describe(), "map": {**MAP, "frac": frac, "scans": len(scans)}}
 
     def timed(label: str, n: int) -> dict:
         before = _load()
@@ -179,71 +192,77 @@ def measure(
             say(f"{label}: run {i + 1}/{n}: {out[-1]:.2f} s")
         return summary(out) | {"loadavg_before": before, "loadavg_after": _load()}
 
-    res["unloaded"] = timed("unloaded", runs)
-    for kind in COMPETITORS:
+    def loaded(label: str, kind: str) -> dict:
         say(f"{kind} competitor: its rate alone ({alone:g} s)")
         with competitor(kind, data, alone) as info:
-            r = timed(f"under {kind}", runs)
+            r = timed(label, runs)
             rate = info["rate"]()
-        r |= {
+        return r | {
             "competitor_rate_alone": info["rate_alone"],
             "competitor_rate_loaded": rate,
             "competitor_slowdown": info["rate_alone"] / rate if rate > 0 else float("inf"),
         }
-        res[f"under_{kind}"] = r
-    th: dict[int, list[float]] = {1: [], 2: []}
-    for i in range(thread_runs):
-        for n in (1, 2):
-            with config.override(threads=n):
-                th[n].append(cell_map_seconds(scans))
-            say(f"threads={n}: run {i + 1}/{thread_runs}: {th[n][-1]:.2f} s")
-    res["threads"] = {str(n): summary(v) for n, v in th.items()}
-    res["threads"]["speedup_2_over_1"] = (
-        res["threads"]["1"]["median"] / res["threads"]["2"]["median"]
-    )
-    if legacy:
-        with legacy_policy():
+
+    if "unloaded" in phases:
+        res["unloaded"] = timed("unloaded", runs)
+    for kind in COMPETITORS:
+        if kind in phases:
+            res[f"under_{kind}"] = loaded(f"under {kind}", kind)
+    if "threads" in phases:
+        th: dict[int, list[float]] = {1: [], 2: []}
+        for i in range(thread_runs):
+            for n in (1, 2):
+                with config.override(threads=n):
+                    th[n].append(cell_map_seconds(scans))
+                say(f"threads={n}: run {i + 1}/{thread_runs}: {th[n][-1]:.2f} s")
+        t = res["threads"] = {str(n): summary(v) for n, v in th.items()}
+        t["speedup_2_over_1"] = t["1"]["median"] / t["2"]["median"]
+    with legacy_policy():
+        if "legacy" in phases:
             res["legacy_unloaded"] = timed("legacy, unloaded", runs)
-            if legacy_load:
-                with competitor("torch", data, alone) as info:
-                    res["legacy_under_torch"] = timed("legacy, under torch", runs)
+        if "legacy_load" in phases:
+            res["legacy_under_torch"] = loaded("legacy, under torch", "torch")
     res["targets"] = check(res)
     return res
 
 
 def check(res: dict) -> dict:
-    """Each target of issue 13: the measured value, the bound, and whether it is met."""
+    """Each target of issue 13 that the phases measured: value, bound and whether met."""
     out = {}
-    base = res["unloaded"]["median"]
-    for kind in COMPETITORS:
-        r = res[f"under_{kind}"]
-        for name, value in (
-            ("max_over_median", r["max"] / r["median"]),
-            ("loaded_over_unloaded", r["median"] / base),
-        ):
-            out[f"{kind}: {name}"] = {
-                "value": value,
-                "bound": TARGETS[name],
-                "met": value <= TARGETS[name],
-            }
-    s = res["threads"]["speedup_2_over_1"]
-    out["speedup_2_over_1"] = {"value": s, "bound": TARGETS["speedup_2_over_1"], "met": s >= 1.7}
-    if "legacy_unloaded" in res:
-        v = base / res["legacy_unloaded"]["median"]
-        out["unloaded_over_legacy"] = {"value": v, "bound": 1.0, "met": v <= 1.0}
+
+    def target(name: str, value: float, bound: float, at_least: bool = False) -> None:
+        met = value >= bound if at_least else value <= bound
+        out[name] = {"value": value, "bound": bound, "at_least": at_least, "met": met}
+
+    base = res.get("unloaded", {}).get("median")
+    for key in [f"under_{k}" for k in COMPETITORS] + ["legacy_under_torch"]:
+        if key in res:
+            r = res[key]
+            target(f"{key}: max / median", r["max"] / r["median"], TARGETS["max_over_median"])
+            if base:
+                target(
+                    f"{key}: median / unloaded", r["median"] / base, TARGETS["loaded_over_unloaded"]
+                )
+    if "threads" in res:
+        s = res["threads"]["speedup_2_over_1"]
+        target("threads: speed-up 2 over 1", s, TARGETS["speedup_2_over_1"], at_least=True)
+    if base and "legacy_unloaded" in res:
+        target("unloaded / before issue 13", base / res["legacy_unloaded"]["median"], 1.0)
     return out
 
 
 def report(res: dict) -> str:
     """Markdown table of :func:`measure`'s result."""
     mc = res["machine"]
+    base = res.get("unloaded", {}).get("median")
 
     def row(label: str, r: dict, extra: str = "–") -> str:
         runs = ", ".join(f"{x:.2f}" for x in r["runs"])
+        rel = f"{r['median'] / base:.2f}" if base else "–"
         return (
             f"| {label} | {runs} | {r['median']:.2f} | {r['max']:.2f} | "
-            f"{r['max'] / r['median']:.2f} | {r['median'] / res['unloaded']['median']:.2f} | "
-            f"{extra} | {r.get('loadavg_before', '–')} → {r.get('loadavg_after', '–')} |"
+            f"{r['max'] / r['median']:.2f} | {rel} | {extra} | "
+            f"{r['loadavg_before']} → {r['loadavg_after']} |"
         )
 
     lines = [
@@ -253,34 +272,41 @@ def report(res: dict) -> str:
         "| bunny cell map, 4 scans | runs (s) | median (s) | max (s) | max / median | "
         "median / unloaded | competitor slowdown | load average |",
         "|---|---|---|---|---|---|---|---|",
-        row("unloaded", res["unloaded"]),
     ]
-    for kind, label in (("torch", "torch 200×200 matmul + Cholesky loop"), ("gpmap", "2nd map")):
-        r = res[f"under_{kind}"]
-        lines.append(row(f"under load: {label}", r, f"{r['competitor_slowdown']:.2f}×"))
-    for key, label in (
-        ("legacy_unloaded", "before issue 13, unloaded"),
-        ("legacy_under_torch", "before issue 13, torch loop"),
-    ):
+    labels = {
+        "unloaded": "unloaded",
+        "under_torch": "under load: torch 200×200 matmul + Cholesky loop",
+        "under_gpmap": "under load: a second gpmap3d map",
+        "legacy_unloaded": "before issue 13, unloaded",
+        "legacy_under_torch": "before issue 13, torch loop",
+    }
+    for key, label in labels.items():
         if key in res:
-            lines.append(row(label, res[key]))
-    t = res["threads"]
+            r = res[key]
+            slow = r.get("competitor_slowdown")
+            lines.append(row(label, r, "–" if slow is None else f"{slow:.2f}×"))
+    if "threads" in res:
+        t = res["threads"]
 
-    def runs(n: str) -> str:
-        return f"{t[n]['median']:.2f} s ({', '.join(f'{x:.2f}' for x in t[n]['runs'])})"
+        def runs(n: str) -> str:
+            return f"{t[n]['median']:.2f} s ({', '.join(f'{x:.2f}' for x in t[n]['runs'])})"
 
-    lines += [
-        "",
-        f"Threads: 1 thread {runs('1')}, 2 threads {runs('2')}: speed-up "
-        f"**{t['speedup_2_over_1']:.2f}×**.",
-        "",
-        "Targets: "
-        + "; ".join(
-            f"{k} {v['value']:.2f} ({'≤' if k != 'speedup_2_over_1' else '≥'} {v['bound']:g}: "
-            f"{'met' if v['met'] else 'NOT met'})"
-            for k, v in res["targets"].items()
-        ),
-    ]
+        lines += [
+            "",
+            f"Threads: 1 thread {runs('1')}, 2 threads {runs('2')}: speed-up "
+            f"**{t['speedup_2_over_1']:.2f}×**.",
+        ]
+    if res["targets"]:
+        lines += [
+            "",
+            "Targets: "
+            + "; ".join(
+                f"{k} {v['value']:.2f} ({'≥' if v['at_least'] else '≤'} {v['bound']:g}: "
+                f"{'met' if v['met'] else 'NOT met'})"
+                for k, v in res["targets"].items()
+            )
+            + ".",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -292,24 +318,19 @@ def main(argv=None) -> int:
     ap.add_argument("--thread-runs", type=int, default=3)
     ap.add_argument("--alone", type=float, default=5.0, help="seconds of each competitor alone")
     ap.add_argument("--frac", type=float, default=0.1, help="bunny points per scan (0.1: paper)")
-    ap.add_argument("--legacy", action="store_true", help="also time the policy before issue 13")
-    ap.add_argument("--legacy-load", action="store_true", help="... and under the torch loop")
+    ap.add_argument(
+        "--phases",
+        default="unloaded,torch,gpmap,threads",
+        help=f"comma-separated, of {','.join(PHASES)} (legacy: the policy before issue 13)",
+    )
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
 
     def say(msg: str) -> None:
         print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
 
-    res = measure(
-        args.data,
-        args.runs,
-        args.thread_runs,
-        args.alone,
-        args.legacy or args.legacy_load,
-        args.legacy_load,
-        args.frac,
-        say,
-    )
+    phases = tuple(p for p in args.phases.split(",") if p)
+    res = measure(args.data, args.runs, args.thread_runs, args.alone, phases, args.frac, say)
     res["seconds"] = time.perf_counter() - t0
     Path(args.out).write_text(json.dumps(res, indent=2) + "\n")
     print(report(res))

@@ -14,6 +14,12 @@ SPEC = "matern32*sparse"
 RES = 0.005
 
 
+def fuse(state, rows, increments):
+    """Add every batch of ``increments`` to ``rows`` of ``state`` (as BlockMap.apply does)."""
+    for blocks, a, b in increments:
+        state.add(rows[blocks], a, b)
+
+
 def prior_args():
     """Kernel, theta and the (8, 3) cell offsets of a 2×2×2-cell block."""
     theta = {k: torch.tensor(v, dtype=torch.float64) for k, v in HP.items()}
@@ -40,7 +46,7 @@ def test_contract_prior_round_trip_take(kind, rng):
     else:
         a, b = rng.normal(size=(3, Q, 4)), rng.normal(size=(3, Q))
         batches = [(np.array([0, 1, 1]), torch.as_tensor(a), torch.as_tensor(b))]
-    assert s.fuse(np.array([0, 2]), batches) >= 0
+    fuse(s, np.array([0, 2]), batches)
     arrays = s.to_arrays()
     assert {k: v.shape for k, v in arrays.items()} == type(s).array_shapes(3, Q)
     back = new_state(kind, kernel, theta, offsets, k0)
@@ -58,6 +64,20 @@ def test_contract_prior_round_trip_take(kind, rng):
         s.cell_mean_var(np.array([2, 0]), np.array([5, 1]))[0].numpy(), want[0][[2, 0], [5, 1]]
     )
     assert s.nbytes > 0 and s.refresh() == 0  # nothing left deferred after the queries
+    # put() and truncate() undo a change exactly (the rollback of BlockMap.apply).
+    saved = s.take(np.array([2]))
+    s.extend(2)
+    fuse(s, np.array([2, 3]), batches)
+    s.put(np.array([2]), saved)
+    s.truncate(3)
+    assert len(s) == 3
+    for k, v in s.to_arrays().items():
+        np.testing.assert_array_equal(v, arrays[k])
+    for got, ref in zip(s.mean_var(np.arange(3)), want, strict=True):
+        np.testing.assert_array_equal(got.numpy(), ref)
+    s.extend(1)  # a row appended after a truncation starts at the prior again
+    np.testing.assert_array_equal(s.mean_var(np.array([3]))[0].numpy(), 0.0)
+    np.testing.assert_allclose(s.mean_var(np.array([3]))[1].numpy(), k0, rtol=1e-12)
 
 
 def test_cell_fusion_equals_eqs_21_22(rng):
@@ -71,7 +91,7 @@ def test_cell_fusion_equals_eqs_21_22(rng):
         inc = [
             (np.array([0]), torch.as_tensor(mu / s2)[None], torch.as_tensor(1 / s2 - lam0)[None])
         ]
-        s.fuse(np.array([1]), inc)
+        fuse(s, np.array([1]), inc)
     lam = lam0 + (1 / s2s - lam0).sum(0)
     mean, var = s.mean_var(np.array([1, 0]))
     np.testing.assert_allclose(mean[0].numpy(), (mus / s2s).sum(0) / lam, rtol=1e-12)
@@ -87,7 +107,7 @@ def test_block_fusion_equals_whitened_closed_form(rng):
     s.extend(2)
     Q = offsets.shape[0]
     Ut, xi_w = rng.normal(0, 0.5, (3, Q, 5)), rng.normal(0, 0.1, (3, Q))
-    s.fuse(np.array([7, 1]), [(np.array([1, 1, 1]), torch.as_tensor(Ut), torch.as_tensor(xi_w))])
+    fuse(s, np.array([7, 1]), [(np.array([1, 1, 1]), torch.as_tensor(Ut), torch.as_tensor(xi_w))])
     assert s.n_stale == 1
     L0 = np.linalg.cholesky(kernel_matrix(SPEC, offsets.numpy(), offsets.numpy(), HP))
     lam_w = np.eye(Q) + sum(u @ u.T for u in Ut)

@@ -28,6 +28,15 @@ def pool_threads() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name.startswith("gpmap3d-batch")]
 
 
+def count_in_a_new_thread() -> int:
+    """torch's thread count of a thread started now (torch's process default)."""
+    seen = []
+    t = threading.Thread(target=lambda: seen.append(torch.get_num_threads()))
+    t.start()
+    t.join()
+    return seen[0]
+
+
 def mapped(scans, n_threads, update="cell", max_points=10):
     """Cells (xyz, mean, var) of a map of ``scans`` built with ``n_threads`` batch threads.
 
@@ -87,6 +96,7 @@ def test_update_restores_torch_threads(torch_threads, small_scans, update):
     with config.override(threads=2):
         GPMap(RES, BS, hyperparameters=HP, update=update).update(*small_scans[0])
     assert torch.get_num_threads() == 2
+    assert count_in_a_new_thread() == 2
     assert pool_threads() == []
 
 
@@ -107,6 +117,7 @@ def test_update_restores_torch_threads_after_a_failed_batch(
     with config.override(threads=2, batch_bytes=2**20), pytest.raises(NumericalError, match="3"):
         m.update(*small_scans[0])
     assert torch.get_num_threads() == 2
+    assert count_in_a_new_thread() == 2
     assert pool_threads() == []
     assert set(calls) == {1} and len(calls) >= 3
     assert m.n_blocks == 0  # the failed scan left the map unchanged
@@ -152,7 +163,7 @@ def test_the_bit_test_can_fail(small_scans, monkeypatch):
     assert not (np.array_equal(mean, mean1) and np.array_equal(var, var1))
 
 
-def test_ordered_yields_in_order_on_single_threaded_workers():
+def test_ordered_yields_in_order_on_single_threaded_workers(torch_threads):
     def slow(i):
         time.sleep(0.002 * ((7 * i) % 5))  # later items often finish first
         return i, torch.get_num_threads(), threading.current_thread().name
@@ -163,6 +174,9 @@ def test_ordered_yields_in_order_on_single_threaded_workers():
     assert all(name.startswith("gpmap3d-batch") for _, _, name in out)
     main = threading.current_thread().name
     assert {name for _, _, name in threads.ordered(slow, range(3), workers=1)} == {main}
+    # torch's count here and its default for new threads are back
+    assert torch.get_num_threads() == 2
+    assert count_in_a_new_thread() == 2
 
 
 def test_ordered_raises_at_the_failing_item():

@@ -26,14 +26,13 @@ from __future__ import annotations
 
 import abc
 import logging
-import time
 from collections.abc import Iterable, Mapping
 from typing import ClassVar
 
 import numpy as np
 import torch
 
-from . import engine
+from . import engine, threads
 from .kernels import Kernel
 from .localgp import cholesky_jitter, prior_factor
 from .storage import LowerTiles, PagedRows
@@ -102,15 +101,13 @@ class InformationState(abc.ABC):
     def add(self, rows: np.ndarray, a: torch.Tensor, b: torch.Tensor) -> None:
         """Fuse one batch of increments into blocks ``rows`` (one row per item)."""
 
-    def fuse(self, rows: np.ndarray, increments: Iterable[Increments]) -> float:
-        """Fuse every batch of :meth:`increments`; ``rows (K,)`` is the state row of each
-        of the scan's blocks. Returns the seconds spent fusing (not predicting)."""
-        seconds = 0.0
-        for blocks, a, b in increments:
-            t0 = time.perf_counter()
-            self.add(rows[blocks], a, b)
-            seconds += time.perf_counter() - t0
-        return seconds
+    @abc.abstractmethod
+    def truncate(self, n: int) -> None:
+        """Drop the blocks from row ``n`` on."""
+
+    @abc.abstractmethod
+    def put(self, rows: np.ndarray, saved: InformationState) -> None:
+        """Overwrite blocks ``rows`` with the blocks of ``saved`` (as from :meth:`take`)."""
 
     def refresh(self, rows: np.ndarray | None = None) -> int:
         """Compute now any posterior deferred among ``rows`` (all if None); returns how many."""
@@ -190,6 +187,15 @@ class CellState(InformationState):
         t.xi.set(new, self.xi.gather(rows))
         t.lam.set(new, self.lam.gather(rows))
         return t
+
+    def truncate(self, n: int) -> None:
+        self.xi.truncate(n)
+        self.lam.truncate(n)
+
+    def put(self, rows: np.ndarray, saved: CellState) -> None:
+        new = np.arange(len(rows))
+        self.xi.set(rows, saved.xi.gather(new))
+        self.lam.set(rows, saved.lam.gather(new))
 
     def increments(self, problem, executor=None) -> list[Increments]:
         """One batch: every block of the scan with its summed ``Σ μ/σ²`` and
@@ -351,6 +357,21 @@ class BlockState(InformationState):
         t.jitter = self.jitter
         return t
 
+    def truncate(self, n: int) -> None:
+        for table in (self.xi_w, self.lam_w, self.mean, self.var):
+            table.truncate(n)
+        self._stale = self._stale[:n].copy()
+
+    def put(self, rows: np.ndarray, saved: BlockState) -> None:
+        rows = np.asarray(rows, dtype=np.int64)
+        new = np.arange(len(rows))
+        for i, r in enumerate(rows):
+            self.lam_w.copy_row(int(r), saved.lam_w, i)
+        for name in ("xi_w", "mean", "var"):
+            getattr(self, name).set(rows, getattr(saved, name).gather(new))
+        self._stale[rows] = saved._stale
+        self.jitter = saved.jitter
+
     def refresh(self, rows: np.ndarray | None = None) -> int:
         """Compute the deferred posterior of the stale blocks among ``rows`` (all if None).
 
@@ -360,22 +381,29 @@ class BlockState(InformationState):
         stale = stale[self._stale[stale]]
         if len(stale) == 0:  # the common case of a query: nothing to factorise
             return 0
-        # One buffer for every Λ̃: its strict upper blocks stay 0, the factorisation reads
-        # only the lower triangle.
+        # Block by block on the map's worker threads, each with one BLAS thread
+        # (gpmap3d.threads): a 1000×1000 Cholesky on two spinning OpenMP threads stalls
+        # next to another multithreaded process (7.6 s instead of 0.5 s for the bunny).
         L0 = self.L0
-        buf = torch.zeros((self.n_cells,) * 2, dtype=L0.dtype, device=L0.device)
+        cpu = L0.device.type == "cpu"
         used = 0.0
-        for r in stale:
-            lam_w = self.lam_w.full(int(r), out=buf)
-            mean, var, jitter = self._posterior(lam_w, self.xi_w.row(r))
-            self.mean.row(r).copy_(mean)
-            self.var.row(r).copy_(var)
-            used = max(used, float(jitter))
+        with threads.map_work() as workers:
+            posteriors = threads.ordered(self._block_posterior, stale, workers if cpu else 1)
+            for r, (mean, var, jitter) in zip(stale, posteriors, strict=True):
+                self.mean.row(r).copy_(mean)
+                self.var.row(r).copy_(var)
+                used = max(used, float(jitter))
         self._stale[stale] = False
         self.jitter = max(self.jitter, used)
         if used > 0:
             logger.info("block information needed jitter up to %.3g", used)
         return len(stale)
+
+    def _block_posterior(self, r: int):
+        # Λ̃'s strict upper blocks stay 0 in the buffer; the factorisation reads only the
+        # lower triangle.
+        buf = torch.zeros((self.n_cells,) * 2, dtype=self.L0.dtype, device=self.L0.device)
+        return self._posterior(self.lam_w.full(int(r), out=buf), self.xi_w.row(r))
 
     def _posterior(self, lam_w, xi_w):
         # f = L0 g with g ~ N(Λ̃⁻¹ ξ̃, Λ̃⁻¹):  mean = L0 Λ̃⁻¹ ξ̃,  cov = L0 Λ̃⁻¹ L0ᵀ.

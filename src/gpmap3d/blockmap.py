@@ -9,12 +9,13 @@ k(x, x).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import time
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
 from . import blocks as _blocks
-from .bcm import InformationState
+from .bcm import Increments, InformationState
 from .blocks import BlockGrid, BlockIndex
 from .exceptions import InputError
 from .types import CellTable
@@ -71,6 +72,51 @@ class BlockMap:
         rows, n_new = self.index.insert(codes)
         self.state.extend(n_new)
         return rows, n_new
+
+    def apply(self, codes: np.ndarray, increments: Iterable[Increments]) -> tuple[int, float]:
+        """Fuse one scan, all or nothing: insert blocks ``codes (K,)`` (unique; new ones at
+        the prior) and add every batch of ``increments`` (block index into ``codes``, then
+        the state's tensors) to their rows.
+
+        If anything raises meanwhile (a numerical error in a later batch, ``MemoryError``,
+        ``KeyboardInterrupt``, a lost Dask worker), the map is put back exactly as it was
+        before the call (bit for bit) and the exception goes on: the first time a batch
+        touches a block that existed before, that block is copied aside (the undo log
+        holds at most the scan's old blocks once), and a rollback restores those copies
+        and drops the blocks this call appended.
+
+        Returns
+        -------
+        n_new : int
+            Blocks appended.
+        seconds : float
+            Time spent fusing (not computing the increments), seconds.
+        """
+        n0, index0 = len(self), (self.index.codes, self.index._sorted, self.index._perm)
+        undo: list[tuple[np.ndarray, InformationState]] = []
+        saved = np.zeros(n0, dtype=bool)
+        seconds = 0.0
+        try:
+            t0 = time.perf_counter()
+            rows, n_new = self.insert(codes)
+            seconds += time.perf_counter() - t0
+            for blocks, a, b in increments:
+                t0 = time.perf_counter()
+                batch = rows[blocks]
+                old = np.unique(batch[batch < n0])
+                old = old[~saved[old]]
+                if len(old):
+                    undo.append((old, self.state.take(old)))
+                    saved[old] = True
+                self.state.add(batch, a, b)
+                seconds += time.perf_counter() - t0
+        except BaseException:
+            for old, copy in reversed(undo):
+                self.state.put(old, copy)
+            self.state.truncate(n0)
+            self.index.codes, self.index._sorted, self.index._perm = index0
+            raise
+        return n_new, seconds
 
     def take(self, rows: np.ndarray) -> BlockMap:
         """A new map holding blocks ``rows`` of this one, in that order."""

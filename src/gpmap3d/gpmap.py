@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from . import blocks as _blocks
+from . import threads
 from ._validation import (
     as_points,
     check_choice,
@@ -37,7 +38,8 @@ from .engine import FUSIONS, ScanProblem
 from .exceptions import InputError, NotFittedError
 from .kernels import Hyperparameters, Kernel, make_kernel, thin_plate_radius
 from .mapfiles import MapFiles
-from .occupancy import SelfCalibration, default_plsc, fit_plsc, plsc
+from .mapoccupancy import MapOccupancy
+from .occupancy import SelfCalibration, default_plsc
 from .scans import Scan, training_data
 from .surface import marching_cubes_blocks
 from .types import CellTable, Mesh, Prediction, UpdateStats
@@ -49,7 +51,7 @@ logger = logging.getLogger(__name__)
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
-class GPMap(MapFiles):
+class GPMap(MapOccupancy, MapFiles):
     """Gaussian-process occupancy map and surface, updated scan by scan.
 
     Parameters
@@ -289,31 +291,21 @@ class GPMap(MapFiles):
             A local GP could not be factorised even with the largest jitter.
         """
         t_start = time.perf_counter()
-        grid = self.grid
         # 1. Scan -> training points: hits (y = 0), virtual empty points gap before (y = -gap).
         scan = Scan.from_arrays(points, origin, gap=self.gap)
         X, y = training_data(scan, self.gap)
-        # 2. Blocks: each point joins the extended blocks of its block's 27 neighbours.
-        targets, members = _blocks.extended_members(grid.blocks_of_cells(grid.cells_of(X)))
-        # 3. Chunks: extended blocks above max_points_per_gp are split at random.
-        cells = grid.cells_of(X) if self.chunking == "compact" else None
-        chunks = _blocks.make_chunks(
-            targets, members, self.max_points_per_gp, self._rng, point_cells=cells
-        )
-        # 4. Local GPs: each chunk predicts its block's cells, in batches; the state picks
-        #    independent (cell) or dependent (block) prediction. Cell increments are all
-        #    computed here, before the map changes; block ones as step 5 consumes them.
-        problem = ScanProblem.of_scan(
-            X, y, chunks, grid, self._offsets, self.kernel, self._theta, self.fusion
-        )
-        increments = self._blocks.state.increments(problem, self.executor)
-        # 5. BCM fusion: new blocks start at the prior; each chunk is one expert.
-        t0 = time.perf_counter()
-        rows, n_new = self._blocks.insert(chunks.block_codes)
-        update_seconds = time.perf_counter() - t0
-        update_seconds += self._blocks.state.fuse(rows, increments)
-        # 6. Occupancy calibration samples (free before each hit, occupied just behind).
-        self.calibration.add(scan.points, scan.origins)
+        # All or nothing: on any exception the blocks roll back (BlockMap.apply), and the
+        # chunking's generator and the calibration reservoir are put back here.
+        rng, calib = self._rng.bit_generator.state, self.calibration.snapshot()
+        try:
+            # 2. Occupancy calibration samples (free before each hit, occupied behind).
+            self.calibration.add(scan.points, scan.origins)
+            with threads.map_work():  # 3-6: blocks, chunks, local GPs, fusion
+                chunks, problem, n_new, update_seconds = self._fuse_scan(X, y)
+        except BaseException:
+            self._rng.bit_generator.state = rng
+            self.calibration.restore(*calib)
+            raise
         self._plsc_stale = self._auto_plsc
         # 7. Stats.
         self._n_updates += 1
@@ -333,6 +325,28 @@ class GPMap(MapFiles):
         if problem.jitter > 0:
             logger.info("update %d needed jitter up to %.3g", self._n_updates - 1, problem.jitter)
         return self
+
+    def _fuse_scan(self, X: np.ndarray, y: np.ndarray):
+        """Steps 3-6 of :meth:`update` for training points ``X (N, 3)``, ``y (N,)``."""
+        grid = self.grid
+        # 3. Blocks: each point joins the extended blocks of its block's 27 neighbours.
+        targets, members = _blocks.extended_members(grid.blocks_of_cells(grid.cells_of(X)))
+        # 4. Chunks: extended blocks above max_points_per_gp are split (compact or random).
+        cells = grid.cells_of(X) if self.chunking == "compact" else None
+        chunks = _blocks.make_chunks(
+            targets, members, self.max_points_per_gp, self._rng, point_cells=cells
+        )
+        # 5. Local GPs: each chunk predicts its block's cells, in batches; the state picks
+        #    independent (cell) or dependent (block) prediction. Cell increments are all
+        #    computed here, before the map changes; block ones as step 6 consumes them.
+        problem = ScanProblem.of_scan(
+            X, y, chunks, grid, self._offsets, self.kernel, self._theta, self.fusion
+        )
+        increments = self._blocks.state.increments(problem, self.executor)
+        # 6. BCM fusion, all or nothing: new blocks start at the prior; each chunk is one
+        #    expert.
+        n_new, seconds = self._blocks.apply(chunks.block_codes, increments)
+        return chunks, problem, n_new, seconds
 
     def update_many(self, scans: Iterable) -> list[UpdateStats]:
         """Fuse a sequence of ``(points, origin)`` scans; returns the stats of each."""
@@ -369,40 +383,6 @@ class GPMap(MapFiles):
         """Alias of :meth:`predict`."""
         return self.predict(xyz)
 
-    @property
-    def occupancy_alpha(self) -> float:
-        """PLSC α (1/m): fixed, or fitted to the scans' own labels (see the constructor)."""
-        return self._plsc_params()[0]
-
-    @occupancy_alpha.setter
-    def occupancy_alpha(self, value: float) -> None:
-        self._plsc = (check_positive(value, "occupancy_alpha"), self._plsc_params()[1])
-        self._auto_plsc = self._plsc_stale = False
-
-    @property
-    def occupancy_beta(self) -> float:
-        """PLSC β; setting either parameter fixes both (no more self-calibration)."""
-        return self._plsc_params()[1]
-
-    @occupancy_beta.setter
-    def occupancy_beta(self, value: float) -> None:
-        self._plsc = (self._plsc_params()[0], check_finite(value, "occupancy_beta"))
-        self._auto_plsc = self._plsc_stale = False
-
-    def _plsc_params(self) -> tuple[float, float]:
-        # Refit lazily: once per change of the map, at the first occupancy query.
-        if self._plsc_stale and len(self.calibration.xyz):
-            mean, var = self.predict(self.calibration.xyz)
-            a0, b0 = default_plsc(self.resolution)
-            self._plsc = self.calibration.fit(mean, var, a0, b0, self.prior_variance)
-        self._plsc_stale = False
-        return self._plsc
-
-    def occupancy(self, xyz) -> np.ndarray:
-        """Occupancy probability (M,) in [0, 1] of the cell containing each point (PLSC)."""
-        mean, var = self.predict(xyz)
-        return plsc(mean, var, *self._plsc_params(), prior_var=self.prior_variance)
-
     def cells(self) -> CellTable:
         """Centres, means and variances of all predicted cells."""
         return self._blocks.cells()
@@ -435,15 +415,6 @@ class GPMap(MapFiles):
     def unknown_variance(self) -> float:
         """Variance above which a cell is unknown: ``unknown_variance_ratio`` × prior."""
         return settings.unknown_variance_ratio * self.prior_variance
-
-    def known_cells(self) -> tuple[CellTable, np.ndarray]:
-        """Predicted cells whose variance is below :meth:`unknown_variance`, and their
-        occupancy. Cells above it carry too little information to call free or occupied,
-        and exports leave them unknown."""
-        c = self.cells()
-        keep = c.var < self.unknown_variance()
-        c = CellTable(c.xyz[keep], c.mean[keep], c.var[keep])
-        return c, plsc(c.mean, c.var, *self._plsc_params(), prior_var=self.prior_variance)
 
     def block_information(self, key) -> tuple[np.ndarray, np.ndarray]:
         """Information vector ξ (m³,) and matrix Λ (m³, m³) of one block (``update="block"``)."""
@@ -485,15 +456,3 @@ class GPMap(MapFiles):
         self.reset()
         self.hyperparameter_fit_ = result
         return self
-
-    def fit_occupancy(self, xyz, labels) -> tuple[float, float]:
-        """Fit the PLSC parameters α, β to labelled points (1 = occupied) by maximum
-        likelihood (:func:`~gpmap3d.occupancy.fit_plsc`) and keep them fixed from now on;
-        returns the new values."""
-        mean, var = self.predict(xyz)
-        alpha0, beta0 = self._plsc_params()
-        self._plsc = fit_plsc(
-            mean, var, labels, alpha0=alpha0, beta0=beta0, prior_var=self.prior_variance
-        )
-        self._auto_plsc = self._plsc_stale = False
-        return self._plsc

@@ -220,6 +220,10 @@ class SelfCalibration:
             "rng_state": self.rng.bit_generator.state,
         }
 
+    def snapshot(self) -> tuple[dict, np.ndarray, np.ndarray]:
+        """The state as :meth:`restore` takes it (copies), to undo an :meth:`add`."""
+        return self.header(), self.xyz.copy(), self.occupied.copy()
+
     def restore(self, header: dict, xyz: np.ndarray, occupied: np.ndarray) -> None:
         """Set the state written as :meth:`header` and the arrays ``xyz``, ``occupied``."""
         self.n_seen = int(header["n_seen"])

@@ -50,6 +50,17 @@ class PagedRows:
                 p = torch.full(shape, self.fill, dtype=self.dtype, device=self.device)
             self.pages.append(p)
 
+    def truncate(self, n: int) -> None:
+        """Drop the rows from ``n`` on; the freed slots of the last page go back to ``fill``
+        (so that a later :meth:`extend` finds them as new)."""
+        if not 0 <= n <= self.n_rows:
+            raise ValueError(f"cannot truncate {self.n_rows} rows to {n}")
+        kept = -(-n // self.page)  # ceil
+        del self.pages[kept:]
+        if n % self.page:
+            self.pages[-1][n % self.page :].fill_(self.fill)
+        self.n_rows = n
+
     def row(self, r: int) -> torch.Tensor:
         """Row ``r`` as a view into its page (writes go to the table)."""
         page, slot = divmod(int(r), self.page)
@@ -146,6 +157,10 @@ class LowerTiles:
                 for tile, rs, cs in self._spans(r):
                     if rs == cs:
                         torch.diagonal(tile).fill_(diagonal)
+
+    def truncate(self, n: int) -> None:
+        """Drop the matrices from ``n`` on (see :meth:`PagedRows.truncate`)."""
+        self.store.truncate(n)
 
     def add_gram_(self, r: int, W: torch.Tensor) -> None:
         """``M_r += Wᵀ W`` (lower block triangle), in place; ``W`` is (k, Q)."""

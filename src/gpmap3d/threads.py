@@ -15,7 +15,9 @@ the compiled kernel release the GIL while they compute), each with single-thread
 BLAS, and hands the results back **in plan order**, so the sums over batches happen in
 the same order as a serial loop and the map is bit-identical for any thread count.
 No thread ever waits on another inside an operator, so a competitor only takes its
-fair share of the cores.
+fair share of the cores. Measured on the same machine (``benchmarks/bench_load.py``):
+two threads 1.84–1.93× faster than one when the cores are free, and the four-scan map
+1.76–1.94× its unloaded median, never a stall, next to the torch loop or a second map.
 
 How many threads: ``gpmap3d.config.settings.threads``; None (default) takes torch's
 intra-op thread count of the calling thread when the update starts
@@ -36,6 +38,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import itertools
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -45,7 +48,10 @@ import torch
 from .config import settings
 from .exceptions import InputError
 
-__all__ = ["intra_op", "ordered", "worker_count"]
+__all__ = ["intra_op", "map_work", "ordered", "worker_count"]
+
+#: Worker count of the map work in progress in each thread (see :func:`map_work`).
+_active = threading.local()
 
 #: Results computed ahead of the consumer, per worker (bounds the memory in flight).
 AHEAD_PER_WORKER = 2
@@ -70,8 +76,35 @@ def worker_count() -> int:
     InputError
         If ``settings.threads`` is neither None nor a positive int.
     """
+    active = getattr(_active, "workers", None)
+    if active is not None:  # inside map_work: the count taken when it started
+        return active
     n = check_threads(settings.threads, "gpmap3d.config.settings.threads")
     return torch.get_num_threads() if n is None else n
+
+
+@contextlib.contextmanager
+def map_work() -> Iterator[int]:
+    """The scope of one piece of map work (an update, a refresh) in the calling thread.
+
+    Takes :func:`worker_count` once, on entry, and holds the calling thread at one
+    intra-op thread inside (:func:`intra_op`): the fusion's many small operators
+    (``index_add_`` of a few rows) then never fork and join a spinning OpenMP team;
+    under a competing process that costs 20× (the cell fuse of a bunny scan 1.6 s
+    instead of 0.07 s). Inside, :func:`worker_count` keeps answering the count taken on
+    entry, so :func:`ordered` still spreads batches over every core. Nested uses join
+    the outer one. Yields the worker count.
+    """
+    if getattr(_active, "workers", None) is not None:
+        yield _active.workers
+        return
+    workers = worker_count()
+    _active.workers = workers
+    try:
+        with intra_op(1):
+            yield workers
+    finally:
+        _active.workers = None
 
 
 @contextlib.contextmanager
@@ -95,8 +128,9 @@ def intra_op(n: int = 1) -> Iterator[int]:
 def _single_threaded(fn: Callable, item: Any) -> Any:
     """``fn(item)`` on a pool thread, with one torch intra-op thread.
 
-    A new thread inherits torch's default, which :func:`intra_op` has made 1 while an
-    update runs; the check is there for a pool used outside it.
+    A new thread starts from torch's process default, which :func:`ordered` holds at 1
+    (through :func:`intra_op` in the calling thread) while its pool lives; the check
+    makes sure of it.
     """
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
@@ -106,14 +140,15 @@ def _single_threaded(fn: Callable, item: Any) -> Any:
 def ordered(fn: Callable[[Any], Any], items: Iterable, workers: int) -> Iterator[Any]:
     """``fn(item)`` for every item, computed by ``workers`` threads, yielded in order.
 
-    With one worker everything runs in the calling thread. Otherwise a pool of
-    ``workers`` threads computes up to ``AHEAD_PER_WORKER × workers`` results ahead of
-    the consumer, so the consumer's own work (e.g. summing the results) overlaps the
-    next batches. Each pool thread uses one torch intra-op thread.
+    With one worker everything runs in the calling thread, as a plain loop. Otherwise
+    a pool of ``workers`` threads, each with one torch intra-op thread, computes up to
+    ``AHEAD_PER_WORKER × workers`` results ahead of the consumer, so the consumer's own
+    work (e.g. summing the results) overlaps the next items; the calling thread is held
+    at one intra-op thread meanwhile (:func:`intra_op`).
 
-    An exception from ``fn`` is raised at the item's turn; closing the generator (or
-    an exception) cancels the items not started and waits for those running, so no
-    thread of the pool outlives the generator.
+    An exception from ``fn`` is raised at its item's turn. Closing the generator, or an
+    exception, cancels the items not started and waits for those running: no thread of
+    the pool outlives the generator, and the thread count is restored after it.
     """
     workers = check_threads(workers, "workers")
     items = iter(items)
@@ -121,17 +156,18 @@ def ordered(fn: Callable[[Any], Any], items: Iterable, workers: int) -> Iterator
         for item in items:
             yield fn(item)
         return
-    pool = ThreadPoolExecutor(workers, thread_name_prefix="gpmap3d-batch")
     pending: collections.deque = collections.deque()
-    try:
-        for item in itertools.islice(items, AHEAD_PER_WORKER * workers):
-            pending.append(pool.submit(_single_threaded, fn, item))
-        while pending:
-            result = pending.popleft().result()
-            for item in itertools.islice(items, 1):
+    with intra_op(1):
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="gpmap3d-batch")
+        try:
+            for item in itertools.islice(items, AHEAD_PER_WORKER * workers):
                 pending.append(pool.submit(_single_threaded, fn, item))
-            yield result
-    finally:
-        for future in pending:
-            future.cancel()
-        pool.shutdown(wait=True)
+            while pending:
+                result = pending.popleft().result()
+                for item in itertools.islice(items, 1):
+                    pending.append(pool.submit(_single_threaded, fn, item))
+                yield result
+        finally:
+            for future in pending:
+                future.cancel()
+            pool.shutdown(wait=True)

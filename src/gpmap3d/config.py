@@ -52,6 +52,11 @@ class Settings:
         batches are faster on a CPU: temporaries above glibc's 32 MB mmap threshold are
         mapped and zeroed anew on every allocation (measured on the demo: 256 MB batches
         spend as much time in the kernel as in user code; 16 MB batches 3.7x faster).
+    max_memory : int or None
+        Largest memory, bytes, that one operation of a map (construction, an update,
+        a mesh) may allocate; larger ones are refused before they start with an
+        estimate (:mod:`gpmap3d.memory`). None (default): 80% of the memory available
+        when the operation starts (``MemAvailable``; on CUDA the card's free memory).
     dask_timeout : float
         Seconds to wait for a Dask scheduler given by address before giving up.
     compiled_kernel : bool
@@ -74,6 +79,7 @@ class Settings:
     surface_std_cells: float = 2.0
     batch_bytes: int = 16 * 2**20
     max_grid_bytes: int = 4 * 2**30
+    max_memory: int | None = None
     dask_timeout: float = 10.0
     compiled_kernel: bool = True
     threads: int | None = None

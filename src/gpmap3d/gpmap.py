@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from . import blocks as _blocks
-from . import threads
+from . import memory, threads
 from ._validation import (
     as_points,
     check_choice,
@@ -47,6 +47,9 @@ from .types import CellTable, Mesh, Prediction, UpdateStats
 __all__ = ["GPMap"]
 
 logger = logging.getLogger(__name__)
+
+#: Tile edge of marching cubes, in blocks (bounds a mesh's dense tile; memory guard).
+TILE_BLOCKS = 16
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
@@ -164,6 +167,7 @@ class GPMap(MapOccupancy, MapFiles):
         self.device = check_device(device)
         self._check_support()
         self.executor = connect(executor)
+        self._check_memory(0, 0)
         self.reset()
 
     def _check_support(self) -> None:
@@ -176,6 +180,21 @@ class GPMap(MapOccupancy, MapFiles):
                 f"of an extended block ({need:.4g} m); it is not a valid covariance there. "
                 "Set ell_s (or ThinPlate(radius=...)) to at least that, or use smaller blocks"
             )
+
+    def _check_memory(self, n_blocks: int, n_new: int) -> None:
+        """Refuse (InputError) a construction (0 blocks) or an update touching ``n_blocks``
+        blocks, ``n_new`` of them new, whose memory estimate exceeds the limit."""
+        q, size = self.grid.cells_per_block, self.dtype.itemsize
+        mode, n_max = self.update_mode, self.max_points_per_gp
+        need = memory.map_fixed_bytes(mode, q, size, n_max, threads.worker_count())
+        if n_blocks:
+            need += memory.update_bytes(mode, q, size, n_blocks, n_new, settings.batch_bytes)
+            what = f"an update touching {n_blocks} blocks ({n_new} new) of {q} cells"
+            hint = "split the scan, crop() the map, or use coarser cells or smaller blocks"
+        else:
+            what = f"GPMap(resolution={self.resolution:g}, block_size={self.block_size:g})"
+            hint = f"{q} cells per block is too many: use a larger resolution or smaller blocks"
+        memory.check(need, what, hint, self.device)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -286,9 +305,15 @@ class GPMap(MapOccupancy, MapFiles):
         Raises
         ------
         InputError
-            Invalid points or origins (the map is left unchanged).
+            Invalid points or origins, or an update whose memory estimate exceeds
+            ``config.settings.max_memory`` (:mod:`gpmap3d.memory`).
         NumericalError
             A local GP could not be factorised even with the largest jitter.
+
+        Notes
+        -----
+        All or nothing: on any exception (these, ``MemoryError``, ``KeyboardInterrupt``, a
+        lost Dask worker) the map is left exactly as before the call.
         """
         t_start = time.perf_counter()
         # 1. Scan -> training points: hits (y = 0), virtual empty points gap before (y = -gap).
@@ -298,9 +323,10 @@ class GPMap(MapOccupancy, MapFiles):
         # chunking's generator and the calibration reservoir are put back here.
         rng, calib = self._rng.bit_generator.state, self.calibration.snapshot()
         try:
-            # 2. Occupancy calibration samples (free before each hit, occupied behind).
+            # 6. Occupancy calibration samples (free before each hit, occupied behind),
+            #    taken first: they do not depend on the map.
             self.calibration.add(scan.points, scan.origins)
-            with threads.map_work():  # 3-6: blocks, chunks, local GPs, fusion
+            with threads.map_work():  # 2-5: blocks, chunks, local GPs, fusion
                 chunks, problem, n_new, update_seconds = self._fuse_scan(X, y)
         except BaseException:
             self._rng.bit_generator.state = rng
@@ -327,23 +353,25 @@ class GPMap(MapOccupancy, MapFiles):
         return self
 
     def _fuse_scan(self, X: np.ndarray, y: np.ndarray):
-        """Steps 3-6 of :meth:`update` for training points ``X (N, 3)``, ``y (N,)``."""
+        """Steps 2-5 of :meth:`update` for training points ``X (N, 3)``, ``y (N,)``."""
         grid = self.grid
-        # 3. Blocks: each point joins the extended blocks of its block's 27 neighbours.
+        # 2. Blocks: each point joins the extended blocks of its block's 27 neighbours.
         targets, members = _blocks.extended_members(grid.blocks_of_cells(grid.cells_of(X)))
-        # 4. Chunks: extended blocks above max_points_per_gp are split (compact or random).
+        # 3. Chunks: extended blocks above max_points_per_gp are split (compact or random).
         cells = grid.cells_of(X) if self.chunking == "compact" else None
         chunks = _blocks.make_chunks(
             targets, members, self.max_points_per_gp, self._rng, point_cells=cells
         )
-        # 5. Local GPs: each chunk predicts its block's cells, in batches; the state picks
+        codes = chunks.block_codes
+        self._check_memory(len(codes), int((self._blocks.index.lookup(codes) < 0).sum()))
+        # 4. Local GPs: each chunk predicts its block's cells, in batches; the state picks
         #    independent (cell) or dependent (block) prediction. Cell increments are all
-        #    computed here, before the map changes; block ones as step 6 consumes them.
+        #    computed here, before the map changes; block ones as step 5 consumes them.
         problem = ScanProblem.of_scan(
             X, y, chunks, grid, self._offsets, self.kernel, self._theta, self.fusion
         )
         increments = self._blocks.state.increments(problem, self.executor)
-        # 6. BCM fusion, all or nothing: new blocks start at the prior; each chunk is one
+        # 5. BCM fusion, all or nothing: new blocks start at the prior; each chunk is one
         #    expert.
         n_new, seconds = self._blocks.apply(chunks.block_codes, increments)
         return chunks, problem, n_new, seconds
@@ -399,9 +427,13 @@ class GPMap(MapOccupancy, MapFiles):
         if not self.n_blocks:
             raise NotFittedError("the map holds no data yet: call update() first")
         variance_threshold = check_variance_threshold(variance_threshold, self.surface_variance())
+        keys, m = self.block_keys, self.grid.m
+        tile = np.minimum((keys.max(0) - keys.min(0) + 1) * m, TILE_BLOCKS * m).prod()
+        need = memory.mesh_bytes(self.n_blocks, self.grid.cells_per_block, tile)
+        memory.check(need, f"a mesh of {self.n_blocks} blocks", "crop() the map first")
         mean, var = self._blocks.fields()
         options = dict(level=level, variance_threshold=variance_threshold)
-        return marching_cubes_blocks(self.grid, self.block_keys, mean, var, **options)
+        return marching_cubes_blocks(self.grid, keys, mean, var, tile_blocks=TILE_BLOCKS, **options)
 
     def surface_variance(self) -> float:
         """Default variance threshold of :meth:`mesh`, m²: ``surface_variance_ratio`` × prior,

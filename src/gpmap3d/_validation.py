@@ -165,6 +165,14 @@ def check_positive(value: Any, name: str, *, allow_zero: bool = False) -> float:
     return v
 
 
+def check_fraction(value: Any, name: str) -> float:
+    """Return ``value`` as a float after checking it is a real number in [0, 1)."""
+    v = check_finite(value, name)
+    if not 0.0 <= v < 1.0:
+        raise InputError(f"`{name}` must lie in [0, 1), got {value!r}")
+    return v
+
+
 def check_int(value: Any, name: str, *, minimum: int = 1) -> int:
     """Return ``value`` as an int after checking it is an integer >= ``minimum``."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer):

@@ -102,6 +102,16 @@ class InformationState(abc.ABC):
         """Fuse one batch of increments into blocks ``rows`` (one row per item)."""
 
     @abc.abstractmethod
+    def forget(self, rows: np.ndarray, keep: float) -> None:
+        """Pull the information of distinct blocks ``rows`` toward the prior: what the
+        scans added so far counts ``keep`` (in (0, 1]) times (exponential forgetting)."""
+
+    @abc.abstractmethod
+    def absorb(self, rows: np.ndarray, other: InformationState, other_rows: np.ndarray) -> None:
+        """Add to distinct blocks ``rows`` what the scans of ``other`` added to its blocks
+        ``other_rows`` (the BCM is a sum of increments over scans: merging maps)."""
+
+    @abc.abstractmethod
     def truncate(self, n: int) -> None:
         """Drop the blocks from row ``n`` on."""
 
@@ -187,6 +197,16 @@ class CellState(InformationState):
         t.xi.set(new, self.xi.gather(rows))
         t.lam.set(new, self.lam.gather(rows))
         return t
+
+    def forget(self, rows: np.ndarray, keep: float) -> None:
+        lam0 = 1.0 / self.prior_var
+        self.xi.set(rows, keep * self.xi.gather(rows))
+        self.lam.set(rows, lam0 + keep * (self.lam.gather(rows) - lam0))
+
+    def absorb(self, rows: np.ndarray, other: CellState, other_rows: np.ndarray) -> None:
+        self.add(
+            rows, other.xi.gather(other_rows), other.lam.gather(other_rows) - 1.0 / self.prior_var
+        )
 
     def truncate(self, n: int) -> None:
         self.xi.truncate(n)
@@ -356,6 +376,21 @@ class BlockState(InformationState):
         t._stale[:] = self._stale[rows]
         t.jitter = self.jitter
         return t
+
+    def forget(self, rows: np.ndarray, keep: float) -> None:
+        # In the whitened basis the prior is Λ̃ = I, ξ̃ = 0.
+        rows = np.asarray(rows, dtype=np.int64)
+        for r in rows:
+            self.lam_w.scale_toward_identity_(int(r), keep)
+        self.xi_w.set(rows, keep * self.xi_w.gather(rows))
+        self._stale[rows] = True
+
+    def absorb(self, rows: np.ndarray, other: BlockState, other_rows: np.ndarray) -> None:
+        rows = np.asarray(rows, dtype=np.int64)
+        for r, ro in zip(rows, np.asarray(other_rows, dtype=np.int64), strict=True):
+            self.lam_w.add_row_(int(r), other.lam_w, int(ro), identity=-1.0)
+        self.xi_w.add(rows, other.xi_w.gather(other_rows))
+        self._stale[rows] = True
 
     def truncate(self, n: int) -> None:
         for table in (self.xi_w, self.lam_w, self.mean, self.var):

@@ -9,8 +9,9 @@ k(x, x).
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 
 import numpy as np
 
@@ -73,17 +74,45 @@ class BlockMap:
         self.state.extend(n_new)
         return rows, n_new
 
-    def apply(self, codes: np.ndarray, increments: Iterable[Increments]) -> tuple[int, float]:
-        """Fuse one scan, all or nothing: insert blocks ``codes (K,)`` (unique; new ones at
-        the prior) and add every batch of ``increments`` (block index into ``codes``, then
-        the state's tensors) to their rows.
+    @contextlib.contextmanager
+    def _transaction(self) -> Iterator[Callable[[np.ndarray], None]]:
+        """All or nothing: changes inside either stay whole or are undone exactly.
 
-        If anything raises meanwhile (a numerical error in a later batch, ``MemoryError``,
-        ``KeyboardInterrupt``, a lost Dask worker), the map is put back exactly as it was
-        before the call (bit for bit) and the exception goes on: the first time a batch
-        touches a block that existed before, that block is copied aside (the undo log
-        holds at most the scan's old blocks once), and a rollback restores those copies
-        and drops the blocks this call appended.
+        Yields ``touch(rows)``, to call before changing rows that existed before: the
+        first time, it copies them aside (the undo log holds each old block once). On
+        any exception (a numerical error in a later batch, ``MemoryError``,
+        ``KeyboardInterrupt``, a lost Dask worker) the copies go back, the blocks
+        appended meanwhile are dropped, the index is restored, and the exception goes on.
+        """
+        n0, index0 = len(self), (self.index.codes, self.index._sorted, self.index._perm)
+        undo: list[tuple[np.ndarray, InformationState]] = []
+        saved = np.zeros(n0, dtype=bool)
+
+        def touch(rows: np.ndarray) -> None:
+            old = np.unique(rows[rows < n0])
+            old = old[~saved[old]]
+            if len(old):
+                undo.append((old, self.state.take(old)))
+                saved[old] = True
+
+        try:
+            yield touch
+        except BaseException:
+            for old, copy in reversed(undo):
+                self.state.put(old, copy)
+            self.state.truncate(n0)
+            self.index.codes, self.index._sorted, self.index._perm = index0
+            raise
+
+    def apply(
+        self, codes: np.ndarray, increments: Iterable[Increments], keep: float = 1.0
+    ) -> tuple[int, float]:
+        """Fuse one scan, all or nothing (:meth:`_transaction`): insert blocks ``codes
+        (K,)`` (unique; new ones at the prior) and add every batch of ``increments``
+        (block index into ``codes``, then the state's tensors) to their rows.
+
+        ``keep`` < 1 first pulls the scan's old blocks toward the prior
+        (:meth:`InformationState.forget <gpmap3d.bcm.InformationState.forget>`).
 
         Returns
         -------
@@ -92,31 +121,30 @@ class BlockMap:
         seconds : float
             Time spent fusing (not computing the increments), seconds.
         """
-        n0, index0 = len(self), (self.index.codes, self.index._sorted, self.index._perm)
-        undo: list[tuple[np.ndarray, InformationState]] = []
-        saved = np.zeros(n0, dtype=bool)
-        seconds = 0.0
-        try:
+        with self._transaction() as touch:
             t0 = time.perf_counter()
+            n0 = len(self)
             rows, n_new = self.insert(codes)
-            seconds += time.perf_counter() - t0
+            if keep < 1.0:
+                old = rows[rows < n0]
+                touch(old)
+                self.state.forget(old, keep)
+            seconds = time.perf_counter() - t0
             for blocks, a, b in increments:
                 t0 = time.perf_counter()
-                batch = rows[blocks]
-                old = np.unique(batch[batch < n0])
-                old = old[~saved[old]]
-                if len(old):
-                    undo.append((old, self.state.take(old)))
-                    saved[old] = True
-                self.state.add(batch, a, b)
+                touch(rows[blocks])
+                self.state.add(rows[blocks], a, b)
                 seconds += time.perf_counter() - t0
-        except BaseException:
-            for old, copy in reversed(undo):
-                self.state.put(old, copy)
-            self.state.truncate(n0)
-            self.index.codes, self.index._sorted, self.index._perm = index0
-            raise
         return n_new, seconds
+
+    def merge(self, other: BlockMap) -> int:
+        """Add what the scans of ``other`` (same grid and state kind) added to its blocks,
+        all or nothing; returns how many of its blocks were new here."""
+        with self._transaction() as touch:
+            rows, n_new = self.insert(other.codes)
+            touch(rows)
+            self.state.absorb(rows, other.state, np.arange(len(other)))
+        return n_new
 
     def take(self, rows: np.ndarray) -> BlockMap:
         """A new map holding blocks ``rows`` of this one, in that order."""

@@ -25,6 +25,7 @@ from ._validation import (
     check_choice,
     check_device,
     check_finite,
+    check_fraction,
     check_int,
     check_positive,
     check_variance_threshold,
@@ -92,6 +93,11 @@ class GPMap(MapOccupancy, MapFiles):
     chunking : {"compact", "random"}
         How an extended block above ``max_points_per_gp`` is split: into spatially
         compact runs of its points (Morton order; default) or at random (the paper's).
+    forgetting : float
+        In [0, 1): before each scan is fused, the information earlier scans gave the
+        blocks it touches is kept only ``1 − forgetting`` times (exponential forgetting
+        toward the prior), so what moved away fades after a few scans of the place.
+        0 (default): the paper's static map, every scan counts forever.
     device : str
         Torch device, ``"cpu"`` (default) or ``"cuda"``.
     dtype : {"float64", "float32"}
@@ -133,6 +139,7 @@ class GPMap(MapOccupancy, MapFiles):
         chunking: str = "compact",
         occupancy_alpha: float | None = None,
         occupancy_beta: float | None = None,
+        forgetting: float = 0.0,
         device: str = "cpu",
         dtype: str = "float64",
         executor=None,
@@ -157,6 +164,7 @@ class GPMap(MapOccupancy, MapFiles):
             )
         self.chunking = check_choice(chunking, "chunking", CHUNKINGS)
         self.seed = check_int(seed, "seed", minimum=0)
+        self.forgetting = check_fraction(forgetting, "forgetting")
         self._auto_plsc = occupancy_alpha is None and occupancy_beta is None
         a0, b0 = default_plsc(self.grid.resolution)
         self._plsc = (
@@ -373,7 +381,7 @@ class GPMap(MapOccupancy, MapFiles):
         increments = self._blocks.state.increments(problem, self.executor)
         # 5. BCM fusion, all or nothing: new blocks start at the prior; each chunk is one
         #    expert.
-        n_new, seconds = self._blocks.apply(chunks.block_codes, increments)
+        n_new, seconds = self._blocks.apply(codes, increments, keep=1.0 - self.forgetting)
         return chunks, problem, n_new, seconds
 
     def update_many(self, scans: Iterable) -> list[UpdateStats]:

@@ -10,12 +10,69 @@ from pathlib import Path
 
 import numpy as np
 
+from .exceptions import InputError
+
 __all__ = ["MapFiles"]
 
 
 class MapFiles:
     """Files of a :class:`~gpmap3d.GPMap` (which provides ``_blocks``, ``mesh``,
     ``known_cells``, ``surface_variance`` and ``resolution``)."""
+
+    # ------------------------------------------------------------------ merging
+    def merge(self, other) -> MapFiles:
+        """Fuse another map of the same grid, kernel and hyperparameters into this one.
+
+        The BCM in information form is a sum of the scans' increments, so the merge of
+        maps built from disjoint sets of scans is the map built from all of them (exactly
+        so with ``max_points_per_gp=None``; with chunking, each scan is chunked by the
+        generator of the map it went into). Blocks only ``other`` holds are copied; its
+        occupancy calibration samples are pooled with this map's; ``n_updates`` adds up.
+        All or nothing; ``other`` is not changed. Returns ``self``.
+
+        Raises
+        ------
+        InputError
+            If ``other`` is not a map, is this map, or differs in resolution, block size,
+            kernel, hyperparameters, update mode, fusion, dtype or device; or if the merge
+            would exceed the memory limit (:mod:`gpmap3d.memory`).
+        """
+        from .gpmap import GPMap
+
+        if not isinstance(other, GPMap):
+            raise InputError(f"can only merge a GPMap, got {type(other).__name__}")
+        if other is self:
+            raise InputError("cannot merge a map into itself (its scans would count twice)")
+        mine, theirs = self._merge_key(), other._merge_key()
+        differ = [k for k in mine if mine[k] != theirs[k]]
+        if differ:
+            detail = "; ".join(f"{k}: {mine[k]!r} here, {theirs[k]!r} there" for k in differ)
+            raise InputError(f"cannot merge maps that differ in {detail}")
+        n_new = int((self._blocks.index.lookup(other._blocks.codes) < 0).sum())
+        self._check_memory(other.n_blocks, n_new)
+        calib = self.calibration.snapshot()
+        try:
+            self.calibration.merge(other.calibration)
+            self._blocks.merge(other._blocks)
+        except BaseException:
+            self.calibration.restore(*calib)
+            raise
+        self._n_updates += other.n_updates
+        self._plsc_stale = self._auto_plsc
+        return self
+
+    def _merge_key(self) -> dict:
+        """What two maps must share to be merged."""
+        return {
+            "resolution": self.resolution,
+            "block_size": self.block_size,
+            "kernel": repr(self.kernel),
+            "hyperparameters": self.hyperparameters,
+            "update": self.update_mode,
+            "fusion": self.fusion,
+            "dtype": str(self.dtype),
+            "device": str(self.device),
+        }
 
     # ------------------------------------------------------------------ memory and files
     def crop(self, lo, hi, *, spill=None) -> int:

@@ -220,6 +220,21 @@ class SelfCalibration:
             "rng_state": self.rng.bit_generator.state,
         }
 
+    def merge(self, other: SelfCalibration) -> None:
+        """Pool ``other``'s reservoir into this one: a sample of both maps' labelled cells
+        in proportion to how many each has seen (each kept item stands for
+        ``n_seen / len`` items of its own reservoir)."""
+        xyz = np.concatenate([self.xyz, other.xyz])
+        occupied = np.concatenate([self.occupied, other.occupied])
+        if len(xyz) > self.capacity:
+            w = np.concatenate(
+                [np.full(len(r.xyz), r.n_seen / max(len(r.xyz), 1)) for r in (self, other)]
+            )
+            keep = np.sort(self.rng.choice(len(xyz), self.capacity, replace=False, p=w / w.sum()))
+            xyz, occupied = xyz[keep], occupied[keep]
+        self.xyz, self.occupied = xyz, occupied
+        self.n_seen += other.n_seen
+
     def snapshot(self) -> tuple[dict, np.ndarray, np.ndarray]:
         """The state as :meth:`restore` takes it (copies), to undo an :meth:`add`."""
         return self.header(), self.xyz.copy(), self.occupied.copy()

@@ -162,6 +162,21 @@ class LowerTiles:
         """Drop the matrices from ``n`` on (see :meth:`PagedRows.truncate`)."""
         self.store.truncate(n)
 
+    def scale_toward_identity_(self, r: int, keep: float) -> None:
+        """``M_r := keep · M_r + (1 − keep) · I``, in place."""
+        self.store.row(r).mul_(keep)
+        for tile, rs, cs in self._spans(r):
+            if rs == cs:
+                torch.diagonal(tile).add_(1.0 - keep)
+
+    def add_row_(self, r: int, src: LowerTiles, rs: int, identity: float = 0.0) -> None:
+        """``M_r += src_rs + identity · I`` (same layout), in place."""
+        self.store.row(r).add_(src.store.row(rs))
+        if identity:
+            for tile, a, b in self._spans(r):
+                if a == b:
+                    torch.diagonal(tile).add_(identity)
+
     def add_gram_(self, r: int, W: torch.Tensor) -> None:
         """``M_r += Wᵀ W`` (lower block triangle), in place; ``W`` is (k, Q)."""
         for tile, rs, cs in self._spans(r):

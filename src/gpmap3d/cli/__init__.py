@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 from .._version import __version__
 from ..exceptions import GPMapError
-from . import bunny, cluster, config, demo, export, la3dm, reconstruct, study
+from . import bunny, cluster, config, demo, export, la3dm, merge, reconstruct, study
 from . import map as map_
 from .options import EPILOG, OneLineParser
 
@@ -37,6 +37,7 @@ COMMANDS = {
     "study": study,
     "cluster": cluster,
     "export": export,
+    "merge": merge,
     "config": config,
 }
 

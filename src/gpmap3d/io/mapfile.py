@@ -98,6 +98,7 @@ def map_params(m) -> dict:
         "seed": m.seed,
         "fusion": m.fusion,
         "chunking": m.chunking,
+        "forgetting": m.forgetting,
         # None: self-calibrated (the samples and fit are the header's "calibration").
         "occupancy_alpha": None if m._auto_plsc else m.occupancy_alpha,
         "occupancy_beta": None if m._auto_plsc else m.occupancy_beta,

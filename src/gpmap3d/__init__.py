@@ -12,10 +12,11 @@ from .exceptions import FileFormatError, InputError, NotFittedError, NumericalEr
 from .gpmap import GPMap
 from .hyperparameters import Hyperparameters
 from .kernels import make_kernel
-from .types import CellTable, Mesh, Prediction, UpdateStats
+from .types import CellTable, FieldSample, Mesh, Prediction, RayHits, UpdateStats
 
 __all__ = [
     "CellTable",
+    "FieldSample",
     "FileFormatError",
     "GPMap",
     "Hyperparameters",
@@ -24,6 +25,7 @@ __all__ = [
     "NotFittedError",
     "NumericalError",
     "Prediction",
+    "RayHits",
     "UpdateStats",
     "__version__",
     "config",

@@ -41,6 +41,7 @@ from .kernels import Hyperparameters, Kernel, make_kernel, thin_plate_radius
 from .mapfiles import MapFiles
 from .mapoccupancy import MapOccupancy
 from .occupancy import SelfCalibration, default_plsc
+from .queries import Queries
 from .scans import Scan, training_data
 from .surface import marching_cubes_blocks
 from .types import CellTable, Mesh, Prediction, UpdateStats
@@ -55,7 +56,7 @@ TILE_BLOCKS = 16
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
-class GPMap(MapOccupancy, MapFiles):
+class GPMap(MapOccupancy, MapFiles, Queries):
     """Gaussian-process occupancy map and surface, updated scan by scan.
 
     Parameters

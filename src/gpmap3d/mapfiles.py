@@ -37,9 +37,7 @@ class MapFiles:
             kernel, hyperparameters, update mode, fusion, dtype or device; or if the merge
             would exceed the memory limit (:mod:`gpmap3d.memory`).
         """
-        from .gpmap import GPMap
-
-        if not isinstance(other, GPMap):
+        if not isinstance(other, MapFiles):  # GPMap is the one MapFiles
             raise InputError(f"can only merge a GPMap, got {type(other).__name__}")
         if other is self:
             raise InputError("cannot merge a map into itself (its scans would count twice)")

@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["CellTable", "Mesh", "Prediction", "UpdateStats"]
+__all__ = ["CellTable", "FieldSample", "Mesh", "Prediction", "RayHits", "UpdateStats"]
 
 
 class Prediction(NamedTuple):
@@ -104,3 +104,52 @@ class Mesh(NamedTuple):
     vertices: np.ndarray
     faces: np.ndarray
     vertex_variance: np.ndarray
+
+
+class FieldSample(NamedTuple):
+    """The continuous field at query points (:meth:`GPMap.field <gpmap3d.GPMap.field>`).
+
+    Attributes
+    ----------
+    mean : (M,) float64 ndarray
+        Interpolated signed distance, metres; positive inside / occupied.
+    variance : (M,) float64 ndarray
+        Interpolated variance, m² (trilinear: it stays between its corners' values).
+    gradient : (M, 3) float64 ndarray
+        Gradient of ``mean``, metres per metre; near the surface it points inwards, so
+        the outward normal is ``-gradient / |gradient|``.
+    observed : (M,) bool ndarray
+        ``variance`` below the map's unknown threshold
+        (:meth:`GPMap.unknown_variance <gpmap3d.GPMap.unknown_variance>`).
+    """
+
+    mean: np.ndarray
+    variance: np.ndarray
+    gradient: np.ndarray
+    observed: np.ndarray
+
+
+class RayHits(NamedTuple):
+    """First crossings of the surface by rays (:meth:`GPMap.cast_ray <gpmap3d.GPMap.cast_ray>`).
+
+    Attributes
+    ----------
+    hit : (R,) bool ndarray
+        Whether the ray crosses the zero level set in observed space within its range.
+    distance : (R,) float64 ndarray
+        Distance from the origin to the crossing along the unit direction, metres;
+        ``inf`` where ``hit`` is False.
+    point : (R, 3) float64 ndarray
+        The crossing, metres; NaN where ``hit`` is False.
+    normal : (R, 3) float64 ndarray
+        Unit outward normal there (towards free space, ``-gradient / |gradient|``);
+        NaN where ``hit`` is False.
+    variance : (R,) float64 ndarray
+        Variance of the field at the crossing, m²; NaN where ``hit`` is False.
+    """
+
+    hit: np.ndarray
+    distance: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+    variance: np.ndarray

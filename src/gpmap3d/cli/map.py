@@ -8,12 +8,14 @@ from ..exceptions import InputError
 from ..io import read_sequence
 from ..io.sequence import load_scan
 from ..outputs import run_mapping
+from ..sensors.folders import open_depth_folder
 from .options import (
     EPILOG,
     MAPPING_FILES,
     check_inputs,
     check_map_options,
     check_out,
+    depth_options,
     map_options,
     map_params,
 )
@@ -24,7 +26,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "map",
         help="map scan files",
-        description="Build a map from scan files (PLY/PCD/XYZ/NPY) or a sequence file.",
+        description="Build a map from scan files (PLY/PCD/XYZ/NPY), a sequence file or a "
+        "folder of depth images.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -43,6 +46,7 @@ def add_parser(sub) -> None:
         metavar=("X", "Y", "Z"),
         help="sensor origin of every scan file (else taken from the files)",
     )
+    depth_options(p)
     map_options(p)
     p.add_argument(
         "--scheduler",
@@ -52,15 +56,25 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if bool(args.files) == bool(args.sequence):
-        raise InputError("give scan files or --sequence FILE (one of the two)")
+    if bool(args.files) + bool(args.sequence) + bool(args.depth) != 1:
+        raise InputError("give scan files or --sequence FILE or --depth DIR (one of them)")
     check_out(args.out, MAPPING_FILES)
     check_inputs(*args.files, option="scan")
     check_inputs(args.sequence, option="--sequence")
+    check_inputs(args.depth, option="--depth", directory=True)
+    check_inputs(args.intrinsics, option="--intrinsics")
     check_inputs(args.resume, option="--resume")
     if args.resume is None:  # a resumed map keeps its own parameters
         check_map_options(args)
-    if args.sequence:
+    if args.depth:  # frames are read one at a time, as they are mapped
+        scans = open_depth_folder(
+            args.depth,
+            args.layout,
+            intrinsics=args.intrinsics,
+            stride=args.stride,
+            max_range=args.max_range,
+        )
+    elif args.sequence:
         scans = read_sequence(args.sequence)
     else:
         scans = [load_scan(f, args.origin) for f in args.files]
@@ -72,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
             resume=args.resume,
             executor=args.scheduler,
             fit=args.fit,
-            config={**vars(args), "inputs": args.files or [args.sequence]},
+            config={**vars(args), "inputs": args.files or [args.sequence or args.depth]},
             pictures=not args.no_pictures,
             log=status.note,
             progress=status,

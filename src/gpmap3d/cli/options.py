@@ -20,6 +20,7 @@ from ..exceptions import FileFormatError, InputError
 from ..gpis.objects import load_object
 from ..gpmap import GPMap
 from ..kernels import HYPERPARAMETER_NAMES, Hyperparameters, make_kernel
+from ..sensors.folders import LAYOUTS, open_depth_folder
 
 __all__ = [
     "EPILOG",
@@ -32,6 +33,7 @@ __all__ = [
     "check_object_options",
     "check_out",
     "defaults",
+    "depth_options",
     "device",
     "fraction",
     "kernel_spec",
@@ -149,6 +151,8 @@ EPILOG = """examples:
   gpmap3d demo --out demo_out
   gpmap3d map scan0.ply scan1.ply --origin 0 0 1.3 --out my_map
   gpmap3d map --sequence scans.yaml --resolution 0.05 --block-size 0.5 --fit --out my_map
+  gpmap3d map --depth ../shared/data/3dmatch_seq01 --stride 8 --resolution 0.02 \\
+      --block-size 0.2 --gap 0.02 --out room_map
   gpmap3d bunny --data ../shared/data/stanford_bunny --out bunny_out
   gpmap3d reconstruct duck.obj --model sgpr --kernel matern52 --inducing 300 --out duck_out
   gpmap3d study duck.obj --out duck_study
@@ -225,6 +229,36 @@ def map_options(p: argparse.ArgumentParser, **overrides: Any) -> None:
     o.add_argument("--out", required=True, help="output directory (created)")
     o.add_argument("--no-progress", action="store_true", help="no progress bar")
     o.add_argument("--no-pictures", action="store_true", help="skip the PNG pictures")
+
+
+def depth_options(p: argparse.ArgumentParser) -> None:
+    """``--depth DIR`` and its options (:func:`gpmap3d.sensors.open_depth_folder`)."""
+    d = defaults(open_depth_folder)
+    g = p.add_argument_group("depth images")
+    g.add_argument(
+        "--depth",
+        metavar="DIR",
+        help="map the depth frames of a folder (3DMatch / 7-Scenes or TUM RGB-D layout)",
+    )
+    g.add_argument("--layout", choices=LAYOUTS, help="folder layout (default: detected)")
+    g.add_argument(
+        "--intrinsics",
+        metavar="FILE",
+        help="camera intrinsics: 3DMatch camera-intrinsics.txt, or TUM JSON/YAML with "
+        "fx, fy, cx, cy (default: the folder's)",
+    )
+    g.add_argument(
+        "--stride",
+        type=positive_int,
+        default=d["stride"],
+        help="use every N-th pixel row and column (default %(default)s)",
+    )
+    g.add_argument(
+        "--max-range",
+        type=positive,
+        default=d["max_range"],
+        help="drop returns farther than this from the camera, metres (default: keep all)",
+    )
 
 
 def map_params(args: argparse.Namespace) -> dict[str, Any]:

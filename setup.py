@@ -21,6 +21,7 @@ def builds_ckernel(system: str, machine: str) -> bool:
 CKERNEL = Extension(
     "gpmap3d._ckernel",
     ["src/gpmap3d/_ckernel.c"],
+    depends=["src/gpmap3d/_ckernel_body.h"],
     # -ffast-math at compile time only: linking with it would pull in crtfastmath.o,
     # which switches the whole process to flush-to-zero arithmetic. AVX2 and FMA are
     # enabled inside the C file for its compute functions only.

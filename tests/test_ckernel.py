@@ -194,11 +194,36 @@ A0 = torch.zeros(2, 4, 3, dtype=torch.float64)
 BT0 = torch.zeros(2, 3, 5, dtype=torch.float64)
 
 
+@needs_ckernel
+def test_float32_matches_the_float64_reference(rng):
+    """The float32 code: the reference formula to float32 precision (a few ulp of the
+    largest value), in both layouts."""
+    A, B = rng.uniform(-0.1, 0.1, (3, 40, 3)), rng.uniform(-0.1, 0.1, (3, 30, 3))
+    params = {k: HP[k] for k in ("sigma_f", "ell_m", "ell_s")}
+    bt = torch.as_tensor(B, dtype=torch.float32).transpose(1, 2).contiguous()
+    got = ckernel.pair_covariance(torch.as_tensor(A, dtype=torch.float32), bt, **params)
+    assert got.dtype == torch.float32
+    tol = 4 * np.finfo(np.float32).eps * HP["sigma_f"] ** 2
+    for b in range(3):
+        # The reference at the float32-rounded points: the kernel, not the rounding of x.
+        a32, b32 = (np.float32(v[b]).astype(np.float64) for v in (A, B))
+        want = kernel_matrix("matern32*sparse", a32, b32, HP)
+        np.testing.assert_allclose(got[b].numpy(), want, rtol=1e-5, atol=tol)
+    axes = tuple(
+        torch.as_tensor(np.sort(rng.uniform(-0.1, 0.1, m)), dtype=torch.float32) for m in (5, 6, 7)
+    )
+    got = ckernel.grid_covariance(torch.as_tensor(A[0], dtype=torch.float32), axes, **params)
+    grid = Grid(tuple(ax.double() for ax in axes)).points.numpy()
+    want = kernel_matrix("matern32*sparse", np.float32(A[0]).astype(np.float64), grid, HP)
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-5, atol=tol)
+
+
 @pytest.mark.parametrize(
     ("a", "bt", "params", "match"),
     [
-        (A0.float(), BT0, P, "`a` has dtype torch.float32"),
-        (A0, BT0.float(), P, "`bt` has dtype torch.float32"),
+        (A0.half(), BT0, P, "`a` has dtype torch.float16 .needs torch.float64 or torch.float32"),
+        (A0, BT0.float(), P, "`bt` has dtype torch.float32 .needs torch.float64, as the first"),
+        (A0.float(), BT0, P, "`bt` has dtype torch.float64 .needs torch.float32"),
         (A0.transpose(0, 1), BT0, P, "`a` has non-contiguous memory$"),
         (A0, torch.zeros(2, 5, 3, dtype=torch.float64).transpose(1, 2), P, "non-contiguous"),
         (A0[:, :, :2].contiguous(), BT0, P, r"`a` has shape \(2, 4, 2\) \(needs \(\?, \?, 3\)\)"),
@@ -219,7 +244,8 @@ def test_pair_covariance_checks_its_inputs(a, bt, params, match):
 @pytest.mark.parametrize(
     ("x", "axes", "match"),
     [
-        (A0[0].float(), (A0[0, :, 0].contiguous(),) * 3, "`x` has dtype"),
+        (A0[0].half(), (A0[0, :, 0].contiguous(),) * 3, "`x` has dtype"),
+        (A0[0].float(), (A0[0, :, 0].contiguous(),) * 3, r"`axes\[x\]` has dtype torch.float64"),
         (A0[0], (A0[0, :, 0],) * 3, r"`axes\[x\]` has non-contiguous"),
         (A0[0], (A0[0, :, 0].contiguous(),) * 2, "three axes"),
         (A0[0], (A0[0].contiguous(),) * 3, r"`axes\[x\]` has shape \(4, 3\) \(needs \(\?\)\)"),
@@ -255,7 +281,11 @@ def test_only_the_compiled_case_is_dispatched():
     assert not dispatched(make_kernel("matern32"))
     assert not dispatched(Product(Matern32(), Sparse(), Sparse()))
     assert not dispatched(Product(Matern32(), Matern32()))
-    assert not dispatched(k, X.float(), X.float())
+    assert dispatched(k, X.float(), X.float(), {n: v.float() for n, v in th.items()}) == (
+        ckernel.available()
+    )
+    assert not dispatched(k, X.float(), X.float())  # float64 hyperparameters: mixed
+    assert not dispatched(k, X.half(), X.half(), {n: v.half() for n, v in th.items()})
     assert not dispatched(k, X.clone().requires_grad_())
     assert not dispatched(k, th={**th, "ell_m": 1.0})  # a float, not a tensor
     assert not dispatched(k, th={**th, "ell_s": th["ell_s"].clone().requires_grad_()})

@@ -1,12 +1,14 @@
-"""The compiled Matérn-3/2 × sparse covariance (``_ckernel.c``) on plain float64 CPU tensors.
+"""The compiled Matérn-3/2 × sparse covariance (``_ckernel.c``) on plain float64 or float32
+CPU tensors.
 
 A leaf module: it imports nothing from gpmap3d but its own C extension, and reads no
 settings. :mod:`gpmap3d.kernels` decides when to use it (the kernel ``matern32*sparse``,
-float64 CPU tensors, no gradient, ``config.settings.compiled_kernel`` on and
+float64 or float32 CPU tensors, no gradient, ``config.settings.compiled_kernel`` on and
 :func:`available`) and hands over the tensors in the layout the C code reads. They are
 checked here (dtype, device, contiguity, shapes) before their pointers go to C, so a
 wrong call raises :class:`ValueError` instead of reading stray memory. The results
-agree with the torch formula to a few units in the last place (``tests/test_ckernel.py``).
+agree with the torch formula to a few units in the last place of their type
+(``tests/test_ckernel.py``).
 """
 
 from __future__ import annotations
@@ -32,16 +34,25 @@ def available() -> bool:
     return _ckernel is not None and bool(_ckernel.cpu_supported())
 
 
-def _check(t: torch.Tensor, name: str, shape: tuple[int | None, ...]) -> None:
-    """Raise ValueError unless ``t`` is a contiguous float64 CPU tensor of ``shape``.
+#: The dtypes the C code computes in.
+DTYPES = (torch.float64, torch.float32)
+
+
+def _check(
+    t: torch.Tensor, name: str, shape: tuple[int | None, ...], dtype: torch.dtype | None = None
+) -> None:
+    """Raise ValueError unless ``t`` is a contiguous CPU tensor of ``shape`` and of
+    ``dtype`` (None: float64 or float32).
 
     ``None`` in ``shape`` matches any length.
     """
     if not isinstance(t, torch.Tensor):
         raise ValueError(f"ckernel: `{name}` must be a torch tensor, got {type(t).__name__}")
     problems = []
-    if t.dtype != torch.float64:
-        problems.append(f"dtype {t.dtype} (needs torch.float64)")
+    if dtype is None and t.dtype not in DTYPES:
+        problems.append(f"dtype {t.dtype} (needs torch.float64 or torch.float32)")
+    elif dtype is not None and t.dtype != dtype:
+        problems.append(f"dtype {t.dtype} (needs {dtype}, as the first argument)")
     if t.device.type != "cpu":
         problems.append(f"device {t.device} (needs cpu)")
     if not t.is_contiguous():
@@ -85,9 +96,9 @@ def pair_covariance(
 
     Parameters
     ----------
-    a : (B, Na, 3) contiguous float64 CPU tensor
+    a : (B, Na, 3) contiguous float64 or float32 CPU tensor
         First points per batch, metres.
-    bt : (B, 3, Nb) contiguous float64 CPU tensor
+    bt : (B, 3, Nb) contiguous CPU tensor of ``a``'s dtype
         Second points per batch, by coordinate (the transpose of (B, Nb, 3)), metres.
     sigma_f, ell_m, ell_s : float
         Signal standard deviation, Matérn length-scale and support radius (metres).
@@ -96,7 +107,7 @@ def pair_covariance(
 
     Returns
     -------
-    (B, Na, Nb) float64 tensor
+    (B, Na, Nb) tensor of ``a``'s dtype
 
     Raises
     ------
@@ -108,12 +119,12 @@ def pair_covariance(
     """
     _check(a, "a", (None, None, 3))
     nb, na = a.shape[0], a.shape[1]
-    _check(bt, "bt", (nb, 3, None))
+    _check(bt, "bt", (nb, 3, None), a.dtype)
     scalars = _scalars(sigma_f, ell_m, ell_s)
-    out = torch.empty((nb, na, bt.shape[2]), dtype=torch.float64)
+    out = torch.empty((nb, na, bt.shape[2]), dtype=a.dtype)
     _module().pair_cov(
         a.data_ptr(), nb, na, bt.data_ptr(), bt.shape[2], *scalars, out.data_ptr(),
-        threads or torch.get_num_threads(),
+        threads or torch.get_num_threads(), a.dtype == torch.float32,
     )  # fmt: skip
     return out
 
@@ -131,16 +142,16 @@ def grid_covariance(
 
     Parameters
     ----------
-    x : (N, 3) contiguous float64 CPU tensor
+    x : (N, 3) contiguous float64 or float32 CPU tensor
         Points, metres.
-    axes : three (m_x,), (m_y,), (m_z,) contiguous float64 CPU tensors
+    axes : three (m_x,), (m_y,), (m_z,) contiguous CPU tensors of ``x``'s dtype
         Grid axes, metres; the grid points are ``(ax[i], ay[j], az[k])``, ``k`` fastest.
     sigma_f, ell_m, ell_s, threads
         As in :func:`pair_covariance`.
 
     Returns
     -------
-    (N, m_x·m_y·m_z) float64 tensor
+    (N, m_x·m_y·m_z) tensor of ``x``'s dtype
 
     Raises
     ------
@@ -151,13 +162,13 @@ def grid_covariance(
     if len(axes) != 3:
         raise ValueError(f"ckernel: a grid needs three axes, got {len(axes)}")
     for name, ax in zip("xyz", axes, strict=True):
-        _check(ax, f"axes[{name}]", (None,))
+        _check(ax, f"axes[{name}]", (None,), x.dtype)
     scalars = _scalars(sigma_f, ell_m, ell_s)
     sizes = [len(ax) for ax in axes]
-    out = torch.empty((x.shape[0], math.prod(sizes)), dtype=torch.float64)
+    out = torch.empty((x.shape[0], math.prod(sizes)), dtype=x.dtype)
     _module().grid_cov(
         x.data_ptr(), x.shape[0],
         axes[0].data_ptr(), sizes[0], axes[1].data_ptr(), sizes[1], axes[2].data_ptr(), sizes[2],
-        *scalars, out.data_ptr(), threads or torch.get_num_threads(),
+        *scalars, out.data_ptr(), threads or torch.get_num_threads(), x.dtype == torch.float32,
     )  # fmt: skip
     return out

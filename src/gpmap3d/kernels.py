@@ -363,11 +363,11 @@ Covariance = Callable[
 
 @dataclasses.dataclass(frozen=True)
 class Fused:
-    """A fused implementation of one kernel structure, for one dtype on one device type.
+    """A fused implementation of one kernel structure, for some dtypes on one device type.
 
     Attributes
     ----------
-    dtype : torch.dtype
+    dtypes : tuple of torch.dtype
     device_type : str
         ``"cpu"`` or ``"cuda"``: what every tensor (points, grid axes, hyperparameters)
         must be for the implementation to apply.
@@ -377,7 +377,7 @@ class Fused:
         ``covariance(xa, xb, theta)`` with the arguments of :meth:`Kernel.__call__`.
     """
 
-    dtype: torch.dtype
+    dtypes: tuple[torch.dtype, ...]
     device_type: str
     enabled: Callable[[], bool]
     covariance: Covariance
@@ -414,7 +414,7 @@ def _compiled_matern32_sparse(xa, xb, theta) -> torch.Tensor:
 #: Fused implementations by kernel :func:`structure`; :func:`fused_covariance` picks one.
 FUSED: dict[tuple[type[Kernel], ...], Fused] = {
     structure(Matern32() * Sparse()): Fused(
-        torch.float64, "cpu", _compiled_enabled, _compiled_matern32_sparse
+        ckernel.DTYPES, "cpu", _compiled_enabled, _compiled_matern32_sparse
     ),
 }
 
@@ -435,7 +435,8 @@ def fused_covariance(
     tensors += [theta.get(k) for k in ("sigma_f", *kernel.uses)]
     fits = all(
         isinstance(t, torch.Tensor)
-        and t.dtype == impl.dtype
+        and t.dtype in impl.dtypes
+        and t.dtype == xa.dtype
         and t.device.type == impl.device_type
         and not t.requires_grad
         for t in tensors
@@ -444,8 +445,9 @@ def fused_covariance(
 
 
 def covariance_backend() -> str:
-    """``"compiled"`` or ``"torch"``: what evaluates ``matern32*sparse`` on float64 CPU tensors
-    without gradient (the mapping hot path) with the current settings on this machine."""
+    """``"compiled"`` or ``"torch"``: what evaluates ``matern32*sparse`` on float64 or
+    float32 CPU tensors without gradient (the mapping hot path) with the current settings
+    on this machine."""
     return "compiled" if _compiled_enabled() else "torch"
 
 

@@ -66,8 +66,9 @@ class LA3DMConfig:
     map_options : dict
         Further keyword arguments of the GP maps (e.g. ``{"max_points_per_gp": 50}``);
         empty (default): the library's defaults.
-    init_hyperparameters : dict
-        Where the training starts.
+    init_hyperparameters : dict, optional
+        Where the training starts; None (default): the library's scale-aware start,
+        :meth:`Hyperparameters.for_grid <gpmap3d.hyperparameters.Hyperparameters.for_grid>`.
     train_blocks : int
         Blocks used by the training.
     dask_workers : int
@@ -89,9 +90,7 @@ class LA3DMConfig:
     max_range: float = 8.0
     gap: float = 0.1
     map_options: dict = dataclasses.field(default_factory=dict)
-    init_hyperparameters: dict = dataclasses.field(
-        default_factory=lambda: {"sigma_f": 1.0, "ell_m": 1.0, "ell_s": 2.0, "noise_std": 0.05}
-    )
+    init_hyperparameters: dict | None = None
     train_blocks: int = 256
     dask_workers: int = 2
     seed: int = 0

@@ -5,7 +5,7 @@ paper's hyperparameters, the library's defaults otherwise) mapped in float64 and
 float32: occupancy and mesh scores against the zippered mesh must agree to 3 decimals,
 the occupancy decisions (p > 0.5) on the band cells must agree on all but 0.1%, and the
 float32 mesh's vertices must lie within 1% of a cell of the float64 mesh for 95% of
-them and within 2% for 99% (measured: median 0.1%, 95% 0.54%, 99% 1.3%; the largest offsets are
+them and within 2% for 99% (measured with the compiled float32 kernel: median 0.12%, 95% 0.63%, 99% 1.5%; the largest offsets are
 at the variance cut, where a vertex can appear or vanish). The exact-reference
 tests elsewhere stay in float64.
 """

@@ -14,7 +14,7 @@ $(STAMP): $(BUILD_INPUTS)
 	$(PYTHON) -m venv $(VENV)
 	# The CPU build of torch first: a bare requirement would pull a multi-GB CUDA build.
 	$(VENV)/bin/pip install --quiet torch==2.13.0
-	$(VENV)/bin/pip install --quiet -e ".[test,octomap,eval,gpis,dask]"
+	$(VENV)/bin/pip install --quiet -e ".[test,octomap,eval,gpis,dask,ros]"
 	rm -f $(VENV)/.installed-*
 	touch $(STAMP)
 

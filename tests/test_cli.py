@@ -66,6 +66,14 @@ def test_console_script_and_python_m(monkeypatch, capsys):
 
 def test_parser_map_defaults_are_the_gpmap_defaults():
     """The map options default to GPMap's constructor, the demo's too."""
+    # At another grid the hyperparameters follow it, as GPMap's do (the room example).
+    a = parser().parse_args(
+        ["map", "s.ply", "--resolution", "0.02", "--block-size", "0.2", "--out", "o"]
+    )
+    want = GPMap(resolution=0.02, block_size=0.2).hyperparameters
+    assert GPMap(**map_params(a)).hyperparameters == want != GPMap().hyperparameters
+    a = parser().parse_args(["map", "s.ply", "--sigma-f", "0.5", "--out", "o"])
+    assert GPMap(**map_params(a)).hyperparameters["sigma_f"] == 0.5
     ref = GPMap()
     assert ref.hyperparameters == {  # the README's table
         "sigma_f": 0.1078,
@@ -81,7 +89,8 @@ def test_parser_map_defaults_are_the_gpmap_defaults():
         want += (ref.fusion, ref.chunking)
         want += (ref.seed, str(ref.device), str(ref.dtype).removeprefix("torch."))
         assert got == want, argv
-        assert {k: getattr(a, k) for k in ref.hyperparameters} == ref.hyperparameters
+        # Hyperparameters not given are left to the map (scaled to its grid).
+        assert all(getattr(a, k) is None for k in ref.hyperparameters)
         assert a.max_points_per_gp == cap
         m = GPMap(**map_params(a))
         assert (m.hyperparameters, m.max_points_per_gp, m.kernel.spec) == (

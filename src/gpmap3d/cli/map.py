@@ -8,10 +8,12 @@ from ..exceptions import InputError
 from ..io import read_sequence
 from ..io.sequence import load_scan
 from ..outputs import run_mapping
+from ..sensors.bags import open_bag
 from ..sensors.folders import open_depth_folder
 from .options import (
     EPILOG,
     MAPPING_FILES,
+    bag_options,
     check_inputs,
     check_map_options,
     check_out,
@@ -26,8 +28,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "map",
         help="map scan files",
-        description="Build a map from scan files (PLY/PCD/XYZ/NPY), a sequence file or a "
-        "folder of depth images.",
+        description="Build a map from scan files (PLY/PCD/XYZ/NPY), a sequence file, a "
+        "folder of depth images or a ROS bag.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -47,6 +49,7 @@ def add_parser(sub) -> None:
         help="sensor origin of every scan file (else taken from the files)",
     )
     depth_options(p)
+    bag_options(p)
     map_options(p)
     p.add_argument(
         "--scheduler",
@@ -56,8 +59,12 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if bool(args.files) + bool(args.sequence) + bool(args.depth) != 1:
-        raise InputError("give scan files or --sequence FILE or --depth DIR (one of them)")
+    if bool(args.files) + bool(args.sequence) + bool(args.depth) + bool(args.bag) != 1:
+        raise InputError(
+            "give scan files or --sequence FILE or --depth DIR or --bag FILE (one of them)"
+        )
+    if args.bag and not args.cloud_topic:
+        raise InputError("--bag needs --cloud-topic T (a sensor_msgs/PointCloud2 topic)")
     check_out(args.out, MAPPING_FILES)
     check_inputs(*args.files, option="scan")
     check_inputs(args.sequence, option="--sequence")
@@ -66,7 +73,16 @@ def run(args: argparse.Namespace) -> int:
     check_inputs(args.resume, option="--resume")
     if args.resume is None:  # a resumed map keeps its own parameters
         check_map_options(args)
-    if args.depth:  # frames are read one at a time, as they are mapped
+    if args.bag:  # poses read first, clouds one at a time as they are mapped
+        scans = open_bag(
+            args.bag,
+            args.cloud_topic,
+            pose_topic=args.pose_topic,
+            frame=args.frame,
+            max_range=args.max_range,
+            tolerance=args.pose_tolerance,
+        )
+    elif args.depth:  # frames are read one at a time, as they are mapped
         scans = open_depth_folder(
             args.depth,
             args.layout,
@@ -86,7 +102,10 @@ def run(args: argparse.Namespace) -> int:
             resume=args.resume,
             executor=args.scheduler,
             fit=args.fit,
-            config={**vars(args), "inputs": args.files or [args.sequence or args.depth]},
+            config={
+                **vars(args),
+                "inputs": args.files or [args.sequence or args.depth or args.bag],
+            },
             pictures=not args.no_pictures,
             log=status.note,
             progress=status,

@@ -20,12 +20,14 @@ from ..exceptions import FileFormatError, InputError
 from ..gpis.objects import load_object
 from ..gpmap import GPMap
 from ..kernels import HYPERPARAMETER_NAMES, Hyperparameters, make_kernel
+from ..sensors.bags import open_bag
 from ..sensors.folders import LAYOUTS, open_depth_folder
 
 __all__ = [
     "EPILOG",
     "MAPPING_FILES",
     "OneLineParser",
+    "bag_options",
     "bandwidth",
     "cap",
     "check_inputs",
@@ -210,10 +212,20 @@ def map_options(p: argparse.ArgumentParser, **overrides: Any) -> None:
     opt("resolution", "cell edge, metres", type=positive)
     opt("block_size", "block edge, metres, a multiple of the resolution", type=positive)
     opt("kernel", "kernel spec", type=kernel_spec)
-    opt("sigma_f", "signal std", type=positive)
-    opt("ell_m", "Matérn length-scale, m", type=positive)
-    opt("ell_s", "sparse-kernel support, m", type=positive)
-    opt("noise_std", "noise std, m", type=positive)
+    # The hyperparameters default to the library's scale-aware values for the grid
+    # (Hyperparameters.for_grid): passing the paper's bunny values would fix them at 2 mm.
+    for name, text in (
+        ("sigma_f", "signal std"),
+        ("ell_m", "Matérn length-scale, m"),
+        ("ell_s", "sparse-kernel support, m"),
+        ("noise_std", "noise std, m"),
+    ):
+        g.add_argument(
+            "--" + name.replace("_", "-"),
+            default=overrides.get(name),
+            type=positive,
+            help=text + " (default: scaled to the grid, Hyperparameters.for_grid)",
+        )
     opt("gap", "hit-to-empty-point distance, m", type=positive)
     opt("max_points_per_gp", "largest local GP, or 'none'", type=cap)
     opt("update", "BCM update", choices=("cell", "block"))
@@ -257,7 +269,37 @@ def depth_options(p: argparse.ArgumentParser) -> None:
         "--max-range",
         type=positive,
         default=d["max_range"],
-        help="drop returns farther than this from the camera, metres (default: keep all)",
+        help="drop returns farther than this from the camera or LiDAR, metres (default: keep all)",
+    )
+
+
+def bag_options(p: argparse.ArgumentParser) -> None:
+    """``--bag FILE`` and its options (:func:`gpmap3d.sensors.bags.open_bag`)."""
+    d = defaults(open_bag)
+    g = p.add_argument_group("ROS bags (the 'ros' extra)")
+    g.add_argument(
+        "--bag",
+        metavar="FILE",
+        help="map the PointCloud2 messages of a ROS 1 .bag or ROS 2 .db3 / .mcap bag",
+    )
+    g.add_argument("--cloud-topic", metavar="T", help="the sensor_msgs/PointCloud2 topic")
+    g.add_argument(
+        "--pose-topic",
+        metavar="P",
+        help="PoseStamped / PoseWithCovarianceStamped / Odometry topic: the sensor's pose "
+        "in the world (nearest in time)",
+    )
+    g.add_argument(
+        "--frame",
+        metavar="F",
+        help="world frame of /tf and /tf_static, e.g. map or odom (transforms chained from "
+        "the cloud's frame, interpolated in time)",
+    )
+    g.add_argument(
+        "--pose-tolerance",
+        type=non_negative,
+        default=d["tolerance"],
+        help="largest time between a cloud and its pose, seconds (default %(default)s)",
     )
 
 
@@ -267,7 +309,9 @@ def map_params(args: argparse.Namespace) -> dict[str, Any]:
         "resolution": args.resolution,
         "block_size": args.block_size,
         "kernel": args.kernel,
-        "hyperparameters": {k: getattr(args, k) for k in HYPERPARAMETER_NAMES},
+        "hyperparameters": {
+            k: getattr(args, k) for k in HYPERPARAMETER_NAMES if getattr(args, k) is not None
+        },
         "gap": args.gap,
         "max_points_per_gp": args.max_points_per_gp,
         "update": args.update,

@@ -4,7 +4,7 @@
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 # Reinstall when the package metadata or the compiled kernel changes.
-BUILD_INPUTS := pyproject.toml setup.py src/gpmap3d/_ckernel.c
+BUILD_INPUTS := pyproject.toml setup.py src/gpmap3d/_ckernel.c src/gpmap3d/_ckernel_body.h
 STAMP := $(VENV)/.installed-$(shell cat $(BUILD_INPUTS) | cksum | cut -d' ' -f1)
 DEMO_OUT ?= demo_out
 

@@ -145,12 +145,18 @@ def test_noisy_unit_sphere_chamfer_below_one_percent(icosphere):
     s = ev.surface_scores(verts, faces, *icosphere, n_samples=20000)
     assert s.chamfer_l1 < 0.01  # 1% of the radius
     assert np.all(vert_var > 0) and len(vert_var) == len(verts)
+    # The default noise model: measured across the surface by local plane fits (true 0.01).
     assert g.hyperparameters_["noise_std"]["points"] == pytest.approx(0.01, rel=0.3)
-    assert g.history_[-1] > g.history_[0]
+    # Training (off by default) raises the bound.
+    t = GPIS(num_inducing=60, train=True, seed=0).fit(pts[:600])
+    assert t.history_[-1] > t.history_[0] and len(t.history_) > 1
     mean, _ = g.predict([[0, 0, 0], [0, 0, 1.5], [0, 0, 1.0]])
     assert mean[0] > 0 > mean[1] and abs(mean[2]) < 0.02  # positive inside
     p = g.occupancy([[0, 0, 0], [0, 0, 1.5]])
-    assert p[0] > 0.99 and p[1] < 0.01
+    # The centre is a radius (2 length scales) from every point, and 1.5 one length scale:
+    # the default GP leans the right way there but is not sure (trained, the length scale
+    # grows to about 1 and p was > 0.99 and < 0.01).
+    assert p[0] > 0.7 and p[1] < 0.1
 
 
 @pytest.mark.parametrize("shape", ["box", "cylinder"])
@@ -174,7 +180,7 @@ def test_variance_is_higher_where_the_object_was_not_seen():
     pts, u = sphere_points(1500)
     seen = u[:, 0] < 0.3  # one side removed
     g = GPIS(num_inducing=200, seed=0).fit(pts[seen])
-    verts, _, vert_var = g.mesh()
+    verts, _, vert_var = g.mesh(variance_threshold=None)  # the closed surface
     assert np.median(vert_var[verts[:, 0] > 0.6]) > 5 * np.median(vert_var[verts[:, 0] < 0.0])
 
 
@@ -339,10 +345,14 @@ def test_ell_m_is_honoured():
     assert fixed.hyperparameters_normalised_["ell_m"] == 0.05
     assert fixed._state.theta["ell_m"].item() == 0.05
     default = GPIS(num_inducing=40, train=False).fit(pts)
-    assert default.hyperparameters_normalised_["ell_m"] == 0.5
+    # The default: 0.5, or twice the inducing inputs' spacing when they are few.
+    z = default.normalisation_.forward(default.inducing_points_)
+    nn = np.sort(np.linalg.norm(z[:, None] - z[None], axis=2), axis=1)[:, 1]
+    expected = max(0.5, 2 * float(np.median(nn)))
+    assert default.hyperparameters_normalised_["ell_m"] == pytest.approx(expected, rel=1e-9)
     assert fixed.history_[0] != pytest.approx(default.history_[0], rel=1e-3)
     # As a starting value: the first point of the optimisation is the fixed model.
-    start = GPIS(num_inducing=40, maxiter=2, hyperparameters={"ell_m": 0.05})
+    start = GPIS(num_inducing=40, maxiter=2, train=True, hyperparameters={"ell_m": 0.05})
     with pytest.warns(ConvergenceWarning):
         start.fit(pts)
     assert start.history_[0] == pytest.approx(fixed.history_[0], rel=1e-12)
@@ -396,7 +406,7 @@ def test_sensor_labels_get_their_own_noise():
     labels = np.where(np.arange(1200) < 900, "visual", "tactile")
     noise = np.where(labels == "visual", 0.02, 0.002)
     pts = u + noise[:, None] * rng.normal(size=(1200, 3))
-    g = GPIS(num_inducing=150, seed=0).fit(pts, normals=u, labels=labels)
+    g = GPIS(num_inducing=150, train=True, seed=0).fit(pts, normals=u, labels=labels)
     n = g.hyperparameters_["noise_std"]
     assert set(n) == {"visual", "tactile"} and n["visual"] > 3 * n["tactile"]
 
@@ -406,7 +416,7 @@ def test_options_and_reproducibility():
     a = GPIS(num_inducing=40, inducing_init="fps", seed=1).fit(pts)
     b = GPIS(num_inducing=40, inducing_init="fps", seed=1).fit(pts)
     assert a.hyperparameters_ == b.hyperparameters_
-    z = GPIS(num_inducing=30, optimize_inducing=True, maxiter=15, seed=0)
+    z = GPIS(num_inducing=30, optimize_inducing=True, train=True, maxiter=15, seed=0)
     with pytest.warns(ConvergenceWarning):  # 15 iterations do not converge
         z.fit(pts)
     assert not np.allclose(

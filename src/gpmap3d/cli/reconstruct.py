@@ -33,7 +33,7 @@ def add_parser(sub) -> None:
         "--inducing",
         type=positive_int,
         default=d["num_inducing"],
-        help="inducing variables (default %(default)s)",
+        help="inducing variables (default: min(1000, a third of the points))",
     )
     p.add_argument("--inducing-init", choices=("kmeans", "fps"), default=d["inducing_init"])
     p.add_argument("--optimize-inducing", action="store_true", help="optimise the inducing inputs")

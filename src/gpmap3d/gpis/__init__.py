@@ -1,6 +1,6 @@
 """Object surfaces with (sparse variational) Gaussian-process implicit surfaces.
 
-``GPIS(kernel="matern52", model="sgpr", num_inducing=300).fit(points)`` then
+``GPIS().fit(points)`` (Matérn 5/2 SGPR, min(1000, N/3) inducing inputs) then
 ``predict``, ``grid``, ``mesh``, ``occupancy``; the implicit function is positive
 inside. See :mod:`gpmap3d.gpis.model`.
 """

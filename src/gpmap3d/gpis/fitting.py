@@ -56,7 +56,7 @@ KERNELS = {
 }
 #: Starting values, normalised units (override with ``hyperparameters=``). ``ell_s`` is
 #: read only by kernels that use it (a compact factor, a thin-plate kernel without radius).
-DEFAULT_HYPERPARAMETERS = {"sigma_f": 1.0, "ell_m": 0.5, "ell_s": 1.0, "noise_std": 0.01}
+DEFAULT_HYPERPARAMETERS = {"sigma_f": 0.5, "ell_m": 0.5, "ell_s": 1.0, "noise_std": 0.01}
 #: Bounds of the trained hyperparameters, normalised units (override with ``bounds=``).
 #: The object fits the unit ball and the targets are ±1: wide enough for any object,
 #: tight enough to keep L-BFGS-B out of the degenerate limits (an interpolating,

@@ -9,7 +9,7 @@ import numpy as np
 from ..config import settings
 from ..exceptions import InputError
 
-__all__ = ["GridPrediction", "cell_lattice", "near_level"]
+__all__ = ["GridPrediction", "cell_lattice", "lattice_bounds", "near_level"]
 
 
 class GridPrediction(NamedTuple):
@@ -39,6 +39,50 @@ class GridPrediction(NamedTuple):
     shape: tuple
 
 
+def lattice_bounds(
+    points: np.ndarray, resolution: float, padding: float
+) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int]]:
+    """First and last lattice index (3,) of the cells covering ``points`` plus a margin.
+
+    Parameters
+    ----------
+    points : (N, 3) array
+        Input units.
+    resolution : float
+        Cell edge, input units.
+    padding : float
+        Margin, as a fraction of the box's longest side.
+
+    Returns
+    -------
+    a, b : (3,) int64
+        Lowest and highest cell index per axis (inclusive).
+    shape : tuple of int
+        Cells per axis, ``b - a + 1``.
+
+    Raises
+    ------
+    InputError
+        If a dense grid of that box would need more than ``config.settings.max_grid_bytes``
+        (the estimate is in the message).
+    """
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = padding * float((hi - lo).max())
+    a = np.floor((lo - pad) / resolution).astype(np.int64)
+    b = np.ceil((hi + pad) / resolution).astype(np.int64)
+    shape = tuple(int(v) for v in (b - a + 1))
+    n_cells = int(np.prod(shape, dtype=np.float64))
+    need = n_cells * 8 * 12  # ijk, xyz, mean, var, occupancy and temporaries, float64
+    if need > settings.max_grid_bytes:
+        raise InputError(
+            f"a grid of {shape[0]}x{shape[1]}x{shape[2]} = {n_cells:,} cells at resolution "
+            f"{resolution:g} needs about {need / 2**30:.1f} GiB (limit "
+            f"{settings.max_grid_bytes / 2**30:.1f} GiB, config.settings.max_grid_bytes): "
+            "use a coarser resolution"
+        )
+    return a, b, shape
+
+
 def cell_lattice(
     points: np.ndarray, resolution: float, padding: float
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int]]:
@@ -65,23 +109,9 @@ def cell_lattice(
     Raises
     ------
     InputError
-        If the grid would need more than ``config.settings.max_grid_bytes`` (the estimate
-        is in the message).
+        As :func:`lattice_bounds`.
     """
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    pad = padding * float((hi - lo).max())
-    a = np.floor((lo - pad) / resolution).astype(np.int64)
-    b = np.ceil((hi + pad) / resolution).astype(np.int64)
-    shape = tuple(int(v) for v in (b - a + 1))
-    n_cells = int(np.prod(shape, dtype=np.float64))
-    need = n_cells * 8 * 12  # ijk, xyz, mean, var, occupancy and temporaries, float64
-    if need > settings.max_grid_bytes:
-        raise InputError(
-            f"a grid of {shape[0]}x{shape[1]}x{shape[2]} = {n_cells:,} cells at resolution "
-            f"{resolution:g} needs about {need / 2**30:.1f} GiB (limit "
-            f"{settings.max_grid_bytes / 2**30:.1f} GiB, config.settings.max_grid_bytes): "
-            "use a coarser resolution"
-        )
+    a, b, shape = lattice_bounds(points, resolution, padding)
     axes = [np.arange(a[k], b[k] + 1) for k in range(3)]
     ijk = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     return ijk, (ijk + 0.5) * resolution, shape

@@ -47,7 +47,9 @@ from .fitting import (
     train,
 )
 from .grid import GridPrediction, cell_lattice, near_level
-from .inducing import initial_inducing
+from .inducing import inducing_spacing, initial_inducing
+from .meshing import keep_faces, supported_components, surface_cells
+from .normals import estimate_noise
 from .posterior import predict_normalised
 from .preprocess import (
     ObjectInput,
@@ -57,7 +59,10 @@ from .preprocess import (
     training_set,
 )
 
-__all__ = ["DEFAULT_BOUNDS", "GPIS", "GridPrediction"]
+__all__ = ["AUTO_INDUCING", "DEFAULT_BOUNDS", "GPIS", "GridPrediction"]
+
+#: The default number of inducing inputs (at most a third of the points).
+AUTO_INDUCING = 1000
 
 
 class GPIS:
@@ -73,10 +78,14 @@ class GPIS:
         the matrices positive definite), or the diagonal of the inducing inputs' box when
         those are optimised, whichever is larger.
     model : {"sgpr", "exact"}
-    num_inducing : int
-        Inducing inputs of SGPR (at most the number of object points).
+    num_inducing : int, optional
+        Inducing inputs of SGPR (at most the number of object points). None (default):
+        ``min(1000, N // 3)``. Measured on the scanned butter box (3,000 points, 1 mm
+        noise), mesh accuracy 0.40% of the diagonal with 300, 0.34% with 600, 0.29% with
+        1,000 (Poisson 0.29%), 0.32% with 2,000.
     inducing_init : {"kmeans", "fps"}
-        k-means centres or farthest-point samples of the training inputs.
+        k-means centres (Lloyd's iterations from farthest points) or farthest-point
+        samples of the training inputs.
     optimize_inducing : bool
         Optimise the inducing inputs with the hyperparameters (on the bound). Off by
         default: on the duck it cost 5-7x the time for no gain over k-means centres.
@@ -87,16 +96,23 @@ class GPIS:
     topology_noise : float
         Fixed noise standard deviation of the topology points (normalised units).
     hyperparameters : dict, optional
-        Starting values (or, with ``train=False``, the values), in **normalised** units
-        like every other setting here: ``sigma_f`` (1.0), ``ell_m`` (0.5; the SE / Matérn
-        length scale) and ``noise_std`` (0.01; one per sensor label after fitting).
+        The values (or, with ``train=True``, the starting values), in **normalised** units
+        like every other setting here: ``sigma_f`` (0.5), ``ell_m`` (0.5, or twice the
+        inducing inputs' spacing when that is larger; the SE / Matérn length scale) and
+        ``noise_std`` (default: measured from the cloud by local plane fits,
+        :func:`~gpmap3d.gpis.normals.estimate_noise`; one per sensor label after fitting).
         Any other key raises :class:`~gpmap3d.exceptions.InputError`.
     bounds : dict, optional
         ``{"sigma_f" | "ell_m" | "noise_std": (low, high)}`` in normalised units, replacing
         :data:`DEFAULT_BOUNDS`. Inducing inputs stay in the box ``[-sphere_radius,
         sphere_radius]³``.
     train : bool
-        Optimise hyperparameters (and inducing inputs); else use the starting values.
+        Optimise hyperparameters (and inducing inputs) by L-BFGS-B on the SGPR bound (or
+        the exact LML); else (default) use the values above. Off by default because it
+        made meshes worse and slower: on the butter box with 1,000 inducing inputs it
+        found the true noise (1.00 mm) but a length scale of 0.82 and a ghost sheet
+        (accuracy 6.1%, median 0.42%, 290 s) where the defaults give 0.28% in seconds;
+        with 300 inducing inputs it picks 1.04 (0.54%).
     maxiter : int
         L-BFGS-B iterations.
     seed : int
@@ -132,7 +148,7 @@ class GPIS:
         self,
         kernel: str | Kernel = "matern52",
         model: str = "sgpr",
-        num_inducing: int = 300,
+        num_inducing: int | None = None,
         *,
         inducing_init: str = "kmeans",
         optimize_inducing: bool = False,
@@ -143,7 +159,7 @@ class GPIS:
         topology_noise: float = 0.05,
         hyperparameters: dict | None = None,
         bounds: dict | None = None,
-        train: bool = True,
+        train: bool = False,
         maxiter: int = 200,
         seed: int = 0,
         dtype: str = "float64",
@@ -173,7 +189,8 @@ class GPIS:
         check_choice(self.model, "model", ("sgpr", "exact"))
         if not isinstance(self.kernel, Kernel):
             check_choice(str(self.kernel).lower(), "kernel", tuple(KERNELS))
-        check_int(self.num_inducing, "num_inducing")
+        if self.num_inducing is not None:
+            check_int(self.num_inducing, "num_inducing")
         check_choice(self.inducing_init, "inducing_init", ("kmeans", "fps"))
         check_positive(self.sphere_radius, "sphere_radius")
         check_int(self.n_sphere, "n_sphere")
@@ -187,7 +204,7 @@ class GPIS:
     def _check_size(self, obj: ObjectInput, modes: tuple[str, ...]) -> None:
         """Refuse more inducing inputs than points, or an exact GP too large for memory."""
         n = len(obj.points)
-        if self.model == "sgpr" and self.num_inducing > n:
+        if self.model == "sgpr" and self._inducing_count(n) > n:
             raise InputError(
                 f"fewer object points ({n}) than inducing inputs ({self.num_inducing}): "
                 "lower num_inducing or use model='exact'"
@@ -197,6 +214,12 @@ class GPIS:
             check_exact_size(
                 count_training_inputs(n, modes, n_sphere=self.n_sphere, n_interior=n_interior)
             )
+
+    def _inducing_count(self, n: int) -> int:
+        """Inducing inputs for ``n`` points: ``num_inducing``, or min(1000, n // 3)."""
+        if self.num_inducing is not None:
+            return int(self.num_inducing)
+        return max(1, min(AUTO_INDUCING, n // 3))
 
     def fit(self, points, normals=None, *, labels: Sequence | None = None, interior=None) -> GPIS:
         """Fit the implicit surface of one object.
@@ -245,7 +268,19 @@ class GPIS:
         )
         Z0 = None
         if sgpr:
-            Z0 = initial_inducing(data.X, self.num_inducing, self.inducing_init, self.seed)
+            m = self._inducing_count(len(obj.points))
+            Z0 = initial_inducing(data.X, m, self.inducing_init, self.seed)
+        given = self.hyperparameters or {}
+        if sgpr and "ell_m" in names and "ell_m" not in given:
+            # Few inducing inputs cannot carry a short length scale: at least twice their
+            # spacing (the median nearest-neighbour distance), else the default.
+            init["ell_m"] = max(init["ell_m"], 2.0 * inducing_spacing(Z0))
+        if "noise_std" not in given:
+            # The noise model: measured across the surface (local plane fits), not a
+            # fixed 0.01 of the radius.
+            lo, hi = bounds["noise_std"]
+            u = data.X[: data.n_points]
+            init["noise_std"] = float(np.clip(estimate_noise(u), lo, hi))
         objective = Objective(
             data,
             kernel,
@@ -399,14 +434,23 @@ class GPIS:
         """
         self._check_fitted()
         variance_threshold = check_variance_threshold(variance_threshold, self.surface_variance())
-        g = self.grid(resolution, variance="surface", level=level)
-        known = np.isfinite(g.var)
-        valid = known if variance_threshold is None else known & (g.var <= variance_threshold)
-        return marching_cubes_cells(
-            g.resolution,
-            g.ijk,
-            g.mean,
-            valid=valid,
-            var=np.where(known, g.var, 0.0),
-            level=level,
-        )
+        res = self.default_resolution() if resolution is None else resolution
+        res = check_positive(res, "resolution")
+        pts = self.normalisation_.inverse(self.training_inputs_[: self.n_points_])
+        c = surface_cells(pts, res, 0.15, self._mean, level=level)
+        mesh = marching_cubes_cells(c.resolution, c.ijk, c.mean, valid=c.crossing, level=level)
+        # The variance at each vertex, predicted there (not interpolated from cells); faces
+        # with a vertex above the threshold are left out (the mesh ends there).
+        var = self.predict(mesh.vertices).var if len(mesh.vertices) else np.zeros(0)
+        mesh = keep_faces(mesh.vertices, mesh.faces, var, variance_threshold)
+        # Ghost sheets where the mean returns to the prior (0) far from every point.
+        return supported_components(mesh, pts, 3.0 * res + 3.0 * self._noise_input_units())
+
+    def _noise_input_units(self) -> float:
+        """The largest fitted noise standard deviation, input units."""
+        return float(max(self.hyperparameters_["noise_std"].values()))
+
+    def _mean(self, xyz: np.ndarray) -> np.ndarray:
+        """Posterior mean only (input units) at points (M, 3)."""
+        u = self.normalisation_.forward(xyz)
+        return predict_normalised(self._state, u, variance=False)[0] * self.normalisation_.scale

@@ -19,9 +19,12 @@ Topology modes (combine with ``+``):
 ``centre``   target +1 at the centre (right for star-shaped objects)
 ``interior`` target +1 at user-given interior points
 ``sphere``   target −1 on an enclosing sphere of radius ``sphere_radius`` (normalised units)
-``normals``  points offset by ±``normal_offset`` along the normals, targets ∓offset
-             (outside negative), with the noise of the point they come from (right for
-             any shape, cavities included; fixes the slope of the function at the surface)
+``normals``  points offset by up to ±``normal_offset`` along the normals, targets
+             ∓offset (outside negative), with the noise of the point they come from (right
+             for any shape, cavities included; fixes the slope of the function at the
+             surface); each offset is at most half the distance to the nearest point with
+             an opposite normal on that side, so it never crosses a thin wall
+             (:mod:`~gpmap3d.gpis.thinwall`)
 ``auto``     ``normals+sphere``, with normals estimated from the cloud
              (:func:`estimate_normals`) when none are given
 
@@ -40,6 +43,8 @@ import numpy as np
 
 from .._validation import as_points
 from ..exceptions import InputError
+from .normals import estimate_normals
+from .thinwall import wall_offsets
 
 __all__ = [
     "Normalisation",
@@ -159,8 +164,10 @@ def topology_points(
         ys.append(np.full(n_sphere, -1.0))
         src.append(np.full(n_sphere, -1))
     if "normals" in modes:
-        xs += [u + normal_offset * normals, u - normal_offset * normals]
-        ys += [np.full(len(u), -normal_offset), np.full(len(u), normal_offset)]  # outside < 0
+        # Per point, bounded by half the distance to the other side of a thin wall.
+        d_out, d_in = wall_offsets(u, normals, normal_offset)
+        xs += [u + d_out[:, None] * normals, u - d_in[:, None] * normals]
+        ys += [-d_out, d_in]  # outside < 0
         src += [np.arange(len(u)), np.arange(len(u))]
     return np.concatenate(xs), np.concatenate(ys), np.concatenate(src).astype(np.int64)
 
@@ -308,50 +315,3 @@ def training_set(
         modes=modes,
         normals_estimated=estimated,
     )
-
-
-def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
-    """Unit normals (N, 3) of a cloud: local PCA, oriented consistently, outwards.
-
-    Each normal is the smallest principal direction of the point's ``k`` nearest
-    neighbours. Orientation follows Hoppe et al. (1992): propagate along a minimum
-    spanning tree of the k-nearest-neighbour graph, weighted by 1 − |nᵢ·nⱼ|, from the
-    point farthest from the centroid, whose normal is turned to point away from it.
-    This is correct for concave objects too (unlike orienting every normal away from
-    the centre). Written here because no library of our stack provides it (Open3D does,
-    but needs system libraries).
-    """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import (
-        breadth_first_order,
-        connected_components,
-        minimum_spanning_tree,
-    )
-    from scipy.spatial import cKDTree
-
-    pts = np.asarray(points, dtype=np.float64)
-    k = min(k, len(pts) - 1)
-    _, nbr = cKDTree(pts).query(pts, k=k + 1)
-    local = pts[nbr] - pts[nbr].mean(axis=1, keepdims=True)  # (N, k+1, 3)
-    _, _, vt = np.linalg.svd(local, full_matrices=False)
-    normals = vt[:, -1, :]
-    # Minimum spanning tree of the symmetric k-NN graph.
-    rows = np.repeat(np.arange(len(pts)), k)
-    cols = nbr[:, 1:].reshape(-1)
-    w = 1.0 - np.abs((normals[rows] * normals[cols]).sum(1)) + 1e-9
-    graph = coo_matrix((w, (rows, cols)), shape=(len(pts), len(pts))).tocsr()
-    graph = graph.maximum(graph.T)
-    tree = minimum_spanning_tree(graph)
-    tree = tree.maximum(tree.T)
-    centroid = pts.mean(axis=0)
-    _, comp = connected_components(tree, directed=False)
-    for c in np.unique(comp):
-        members = np.flatnonzero(comp == c)
-        seed = members[np.argmax(np.linalg.norm(pts[members] - centroid, axis=1))]
-        if normals[seed] @ (pts[seed] - centroid) < 0:
-            normals[seed] = -normals[seed]
-        order, parent = breadth_first_order(tree, seed, directed=False, return_predecessors=True)
-        for i in order[1:]:
-            if normals[i] @ normals[parent[i]] < 0:
-                normals[i] = -normals[i]
-    return normals

@@ -1,0 +1,182 @@
+"""Outward normals of an object cloud: local PCA, oriented by visibility, then by propagation.
+
+Hoppe et al.'s (1992) orientation (propagate along a minimum spanning tree of the
+k-nearest-neighbour graph) fails on thin walls: points on the two sides of a cup's or a
+bowl's wall are neighbours with parallel normals, the tree joins them, and one whole side
+ends up pointing into the wall. Measured on the four thin-walled scanned objects
+(``../shared/data/scanned_objects/open__*``, 3,000 points with 1 mm noise), 42-57% of the
+normals pointed inwards, which made their GPIS closed blobs.
+
+So the orientation comes first from **visibility**: a point seen from a viewpoint outside
+the object has its outward normal facing that viewpoint. Visibility from each of
+``n_views`` viewpoints on a sphere around the cloud is the hidden-point-removal operator
+of Katz, Tal & Basri (2007) (a spherical flip and one convex hull). Each point takes the
+majority of its views' votes; points no view saw (deep in a cavity) or with a tied vote
+take the orientation of their already oriented neighbours, and what is still undecided
+follows the spanning tree (Hoppe), whose weight also penalises edges that leave the
+tangent planes (the edges across a wall).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["estimate_noise", "estimate_normals", "fibonacci_directions", "visible_points"]
+
+
+def fibonacci_directions(n: int) -> np.ndarray:
+    """``n`` nearly uniform unit vectors (n, 3)."""
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = np.pi * (1 + 5**0.5) * i
+    return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], 1)
+
+
+def visible_points(points: np.ndarray, eye: np.ndarray, gamma: float = 1.0) -> np.ndarray:
+    """Mask (N,) of the points visible from ``eye``: hidden-point removal (Katz et al. 2007).
+
+    Spherical flip of the points about ``eye`` with radius ``R = 10**gamma × max |p − eye|``;
+    the points whose flipped image lies on the convex hull (with ``eye``) are visible.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    p = points - eye
+    norm = np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
+    R = norm.max() * 10.0**gamma
+    flipped = p + 2.0 * (R - norm) * p / norm
+    seen = np.zeros(len(points), dtype=bool)
+    try:
+        hull = ConvexHull(np.vstack([flipped, np.zeros((1, 3))]))
+    except (QhullError, ValueError):
+        return seen
+    v = hull.vertices[hull.vertices < len(points)]
+    seen[v] = True
+    return seen
+
+
+def _pca_normals(pts: np.ndarray, nbr: np.ndarray) -> np.ndarray:
+    local = pts[nbr] - pts[nbr].mean(axis=1, keepdims=True)  # (N, k+1, 3)
+    _, _, vt = np.linalg.svd(local, full_matrices=False)
+    return vt[:, -1, :]
+
+
+def _visibility_votes(pts: np.ndarray, normals: np.ndarray, n_views: int) -> np.ndarray:
+    """Votes (N,): views that see a point from the side of its normal, minus the others."""
+    centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    radius = float(np.linalg.norm(pts - centre, axis=1).max())
+    votes = np.zeros(len(pts))
+    for d in fibonacci_directions(n_views):
+        eye = centre + 3.0 * radius * d
+        seen = visible_points(pts, eye)
+        facing = np.einsum("ij,ij->i", normals[seen], eye - pts[seen])
+        votes[seen] += np.sign(facing)
+    return votes
+
+
+def _tree_orientation(pts, normals, nbr, fixed) -> np.ndarray:
+    """Orient the normals not ``fixed`` by propagation along a minimum spanning tree."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import (
+        breadth_first_order,
+        connected_components,
+        minimum_spanning_tree,
+    )
+
+    n, k = nbr.shape[0], nbr.shape[1] - 1
+    rows = np.repeat(np.arange(n), k)
+    cols = nbr[:, 1:].reshape(-1)
+    edge = pts[cols] - pts[rows]
+    edge /= np.maximum(np.linalg.norm(edge, axis=1, keepdims=True), 1e-12)
+    off_plane = 0.5 * (
+        np.abs((edge * normals[rows]).sum(1)) + np.abs((edge * normals[cols]).sum(1))
+    )
+    w = 1.0 - np.abs((normals[rows] * normals[cols]).sum(1)) + off_plane + 1e-9
+    graph = coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr()
+    graph = graph.maximum(graph.T)
+    tree = minimum_spanning_tree(graph)
+    tree = tree.maximum(tree.T)
+    centroid = pts.mean(axis=0)
+    _, comp = connected_components(tree, directed=False)
+    for c in np.unique(comp):
+        members = np.flatnonzero(comp == c)
+        if fixed[members].any():
+            seed = members[np.flatnonzero(fixed[members])[0]]
+        else:
+            seed = members[np.argmax(np.linalg.norm(pts[members] - centroid, axis=1))]
+            if normals[seed] @ (pts[seed] - centroid) < 0:
+                normals[seed] = -normals[seed]
+        order, parent = breadth_first_order(tree, seed, directed=False, return_predecessors=True)
+        for i in order[1:]:
+            if not fixed[i] and normals[i] @ normals[parent[i]] < 0:
+                normals[i] = -normals[i]
+    return normals
+
+
+def estimate_normals(points: np.ndarray, k: int = 16, *, n_views: int = 26) -> np.ndarray:
+    """Unit normals (N, 3) of a cloud, oriented outwards.
+
+    Each normal is the smallest principal direction of the point's ``k`` nearest
+    neighbours. Orientation: by visibility from ``n_views`` viewpoints (0: none), then
+    from oriented neighbours, then along a minimum spanning tree (see the module notes).
+    Written here because no library of our runtime stack provides it (Open3D does, but
+    is a benchmark dependency only).
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    k = min(k, len(pts) - 1)
+    _, nbr = cKDTree(pts).query(pts, k=k + 1)
+    normals = _pca_normals(pts, nbr)
+    if n_views > 0:
+        votes = _visibility_votes(pts, normals, n_views)
+        sign = np.where(np.abs(votes) >= 2, np.sign(votes), 0.0)
+    else:
+        sign = np.zeros(len(pts))
+    normals[sign < 0] *= -1.0
+    fixed = sign != 0
+    if not fixed.all():
+        normals = _tree_orientation(pts, normals, nbr, fixed)
+    return _clear_majority(pts, normals, nbr)
+
+
+def _clear_majority(pts: np.ndarray, normals: np.ndarray, nbr: np.ndarray) -> np.ndarray:
+    """Flip the normals that a clear majority of their tangent-plane neighbours oppose.
+
+    Neighbours are weighted by ``(1 − |ê·n|)⁴`` (``ê`` the unit edge), so those across a
+    thin wall (along the normal) hardly count; a normal flips when the weighted agreement
+    is below −½ of the total weight. This removes the isolated wrong votes of hidden-point
+    removal that otherwise make bumps (the butter box: 7% of the vertices 2% of the
+    diagonal away), without the wholesale flips a plain majority makes on thin walls.
+    """
+    nb = nbr[:, 1:]
+    edge = pts[nb] - pts[:, None, :]
+    edge /= np.maximum(np.linalg.norm(edge, axis=2, keepdims=True), 1e-12)
+    weight = (1.0 - np.abs(np.einsum("ikj,ij->ik", edge, normals))) ** 4
+    total = weight.sum(axis=1)
+    for _ in range(5):
+        agree = (weight * np.einsum("ij,ikj->ik", normals, normals[nb])).sum(axis=1)
+        flip = agree < -0.5 * total
+        if not flip.any():
+            break
+        normals[flip] *= -1.0
+    return normals
+
+
+def estimate_noise(points: np.ndarray, k: int = 16) -> float:
+    """Standard deviation of the points' noise across the surface, from local plane fits.
+
+    The median over points of ``s_min / √(k − 4)``, with ``s_min`` the smallest singular
+    value of the point's ``k + 1`` centred neighbours. A plane fit leaves ``k − 2``
+    degrees of freedom, but the smallest principal direction is also the one that fits
+    the noise best, so ``s_min`` is biased low; ``k − 4`` was calibrated on noisy planes
+    (``tests/test_gpis_real.py``: 2% noise recovered within 10%). Curvature and thin
+    walls (both sides in one neighbourhood) inflate it.
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    k = min(k, len(pts) - 1)
+    _, nbr = cKDTree(pts).query(pts, k=k + 1)
+    local = pts[nbr] - pts[nbr].mean(axis=1, keepdims=True)
+    s = np.linalg.svd(local, compute_uv=False)[:, -1]
+    return float(np.median(s) / np.sqrt(max(k - 4, 1)))

@@ -1,0 +1,160 @@
+"""GPIS on real-like inputs (issue 16): thin walls, partial views, the coarse-to-fine mesh,
+the ray caster, the noise model and a real scanned object against its true mesh."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpmap3d import evaluation as ev
+from gpmap3d.gpis import GPIS
+from gpmap3d.gpis.inducing import farthest_points, kmeans_centres
+from gpmap3d.gpis.normals import estimate_noise
+from gpmap3d.gpis.preprocess import check_object, training_set
+from gpmap3d.gpis.views import cast_rays, depth_view
+from gpmap3d.surface import marching_cubes_cells
+
+trimesh = pytest.importorskip("trimesh")
+pytest.importorskip("igl", reason="surface scores need the 'eval' extra (libigl)")
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def tube(r_in=0.04, r_out=0.05, height=0.1):
+    """A thin-walled open container's wall: a watertight tube (annulus), metres."""
+    return trimesh.creation.annulus(r_min=r_in, r_max=r_out, height=height, sections=96)
+
+
+def test_normal_offsets_never_cross_a_thin_wall():
+    """Inner offsets stay inside the wall, outer ones outside, by the true signed distance."""
+    mesh = tube()
+    pts, face = trimesh.sample.sample_surface(mesh, 3000, seed=0)
+    obj = check_object(pts, normals=mesh.face_normals[face])
+    data = training_set(obj, ("normals",), sphere_radius=2.0, n_sphere=0, normal_offset=0.1)
+    n = data.n_points
+    X = data.normalisation.inverse(data.X[n:])
+    inner = data.y[n:] > 0
+    sd = ev.signed_distance(X, mesh.vertices, mesh.faces)  # positive inside the wall
+    assert np.all(sd[inner] > 0) and np.all(sd[~inner] < 0)
+    # The reference: one offset for all (0.1 of the radius = 8 mm, the wall is 10 mm; half
+    # the inner offsets of a 10 mm wall at 8 mm reach its other half, and those of the
+    # thinner top and bottom rims cross it).
+    d = 0.1 * data.normalisation.scale
+    crossed = ev.signed_distance(pts - d * mesh.face_normals[face], mesh.vertices, mesh.faces)
+    assert np.mean(crossed < 0) > 0.02 or np.mean(np.abs(crossed) < 0.003) > 0.3
+
+
+def test_thin_walled_tube_keeps_its_wall_and_its_hole():
+    """Defaults, estimated normals: the axis is outside, the wall's middle inside."""
+    mesh = tube(0.04, 0.05, 0.1)
+    pts, _ = trimesh.sample.sample_surface(mesh, 3000, seed=1)  # 4.5 mm apart, wall 10 mm
+    pts = pts + 0.0005 * np.random.default_rng(2).normal(size=pts.shape)
+    g = GPIS(seed=0).fit(pts)
+    z = np.linspace(-0.03, 0.03, 7)
+    axis = np.stack([np.zeros(7), np.zeros(7), z], axis=1)
+    a = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    wall = np.stack([0.045 * np.cos(a), 0.045 * np.sin(a), np.zeros(12)], axis=1)
+    assert np.mean(g.predict(wall).mean > 0) >= 0.9  # the wall is there
+    assert np.all(g.predict(axis).mean < 0)  # the hole is outside: no blob
+    m = g.mesh(2 * g.default_resolution())
+    # No blob: no surface closes the hole (no vertex within 2 cm of the axis).
+    assert np.linalg.norm(m.vertices[:, :2], axis=1).min() > 0.02
+    s = ev.surface_scores(m.vertices, m.faces, mesh.vertices, mesh.faces, n_samples=5000)
+    diag = float(np.linalg.norm(mesh.extents))
+    assert s.completeness_median < 0.01 * diag and s.accuracy_median < 0.01 * diag
+
+
+def test_one_depth_view_closes_the_object_and_is_unsure_behind():
+    """One rendered view of a box: the seen side is accurate, the unseen side uncertain."""
+    mesh = trimesh.creation.box(extents=(0.12, 0.08, 0.05))
+    eye = np.array([0.25, 0.05, 0.12])
+    pts = depth_view(mesh.vertices, mesh.faces, eye, np.zeros(3), pixels=64, noise=0.0005)
+    assert len(pts) > 500
+    g = GPIS(seed=0).fit(pts)
+    ref = ev.sample_surface(mesh.vertices, mesh.faces, 3000, seed=3)
+    near = ev.point_mesh_distance(ref, pts, np.repeat(np.arange(len(pts))[:, None], 3, 1))
+    seen, unseen = near < 0.004, near > 0.02
+    std = np.sqrt(g.predict(ref).var)
+    assert seen.sum() > 300 and unseen.sum() > 300
+    assert std[unseen].mean() > 3 * std[seen].mean()
+    # Where seen, the closed mesh lies on the true box (median < 1% of the diagonal).
+    m = g.mesh(variance_threshold=None)
+    d = ev.point_mesh_distance(m.vertices, mesh.vertices, mesh.faces)
+    by_data = ev.point_mesh_distance(m.vertices, pts, np.repeat(np.arange(len(pts))[:, None], 3, 1))
+    diag = float(np.linalg.norm(mesh.extents))
+    assert np.median(d[by_data < 0.004]) < 0.01 * diag
+    # Closed: every edge has two faces.
+    e = np.sort(np.concatenate([m.faces[:, [0, 1]], m.faces[:, [1, 2]], m.faces[:, [2, 0]]]), 1)
+    _, count = np.unique(e, axis=0, return_counts=True)
+    assert np.mean(count == 2) > 0.99
+
+
+def test_coarse_to_fine_mesh_equals_the_full_grid():
+    """The cells the subdivision finds give the same mesh as every cell of the box."""
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(800, 3))
+    pts = d / np.linalg.norm(d, axis=1, keepdims=True) * [1.0, 0.6, 0.4]
+    g = GPIS(num_inducing=150, seed=0).fit(pts)
+    fast = g.mesh(variance_threshold=None)
+    grid = g.grid(variance="surface")
+    full = marching_cubes_cells(grid.resolution, grid.ijk, grid.mean, level=0.0)
+    assert len(fast.vertices) == len(full.vertices) > 1000
+    np.testing.assert_allclose(
+        np.sort(fast.vertices, axis=0), np.sort(full.vertices, axis=0), atol=1e-9
+    )
+    # The per-vertex variance is the posterior variance there, not an interpolation.
+    np.testing.assert_allclose(fast.vertex_variance, g.predict(fast.vertices).var, rtol=1e-12)
+
+
+def test_cast_rays_hit_a_sphere_where_geometry_says():
+    s = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    rng = np.random.default_rng(0)
+    o = np.tile([0.0, 0.0, 5.0], (200, 1))
+    target = np.c_[rng.uniform(-0.5, 0.5, (200, 2)), np.zeros(200)]
+    dvec = target - o
+    dvec /= np.linalg.norm(dvec, axis=1, keepdims=True)
+    t, face = cast_rays(s.vertices, s.faces, o, dvec)
+    # Closed form for the unit sphere: t = -b - sqrt(b^2 - c), b = o.d, c = |o|^2 - 1.
+    b = (o * dvec).sum(1)
+    exact = -b - np.sqrt(b * b - (25.0 - 1.0))
+    assert np.all(face >= 0)
+    np.testing.assert_allclose(t, exact, atol=2e-3)  # the icosphere's facets
+    miss, f2 = cast_rays(s.vertices, s.faces, o, -dvec)
+    assert np.all(np.isinf(miss)) and np.all(f2 == -1)
+
+
+def test_noise_model_recovers_a_known_noise():
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-1, 1, (4000, 2))
+    pts = np.c_[xy, 0.02 * rng.normal(size=4000)]
+    assert estimate_noise(pts) == pytest.approx(0.02, rel=0.1)
+
+
+def test_kmeans_centres_improve_on_their_start_like_sklearn():
+    sklearn = pytest.importorskip("sklearn.cluster")
+    X = np.random.default_rng(4).normal(size=(3000, 3))
+
+    def sse(C):
+        return float(((X[:, None] - C[None]) ** 2).sum(-1).min(1).sum())
+
+    C = kmeans_centres(X, 100, seed=0)
+    ref = sklearn.KMeans(n_clusters=100, n_init=1, random_state=0).fit(X)
+    assert sse(C) < 0.9 * sse(farthest_points(X, 100, 0))
+    assert sse(C) < 1.1 * ref.inertia_
+
+
+@pytest.mark.skipif(not (DATA / "scanned_objects").is_dir(), reason="../shared/data absent")
+def test_real_scanned_box_as_accurate_as_poisson_reference():
+    """The butter box, 3,000 samples, 1 mm noise: median accuracy and completeness within
+    0.3% of the diagonal against the true scan (Poisson on the same points: 0.23%)."""
+    mesh = trimesh.load(DATA / "scanned_objects" / "box__butter.ply", process=True)
+    pts, _ = trimesh.sample.sample_surface(mesh, 3000, seed=0)
+    pts = pts + 0.001 * np.random.default_rng(1).normal(size=pts.shape)
+    m = GPIS(seed=0).fit(pts).mesh()
+    s = ev.surface_scores(m.vertices, m.faces, mesh.vertices, mesh.faces, n_samples=20000)
+    diag = float(np.linalg.norm(mesh.extents))
+    assert s.accuracy_median < 0.003 * diag and s.completeness_median < 0.003 * diag
+    assert s.accuracy < 0.004 * diag  # no ghost sheets or bumps
+    assert np.all(m.vertex_variance > 0)

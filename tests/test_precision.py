@@ -5,8 +5,9 @@ paper's hyperparameters, the library's defaults otherwise) mapped in float64 and
 float32: occupancy and mesh scores against the zippered mesh must agree to 3 decimals,
 the occupancy decisions (p > 0.5) on the band cells must agree on all but 0.1%, and the
 float32 mesh's vertices must lie within 1% of a cell of the float64 mesh for 95% of
-them and within 2% for 99% (measured with the compiled float32 kernel: median 0.12%, 95% 0.63%, 99% 1.5%; the largest offsets are
-at the variance cut, where a vertex can appear or vanish). The exact-reference
+them and within 2% for 99% (measured with the compiled float32 kernel: median 0.12%,
+95% 0.63%, 99% 1.5%; the largest offsets are at the variance cut, where a vertex can
+appear or vanish). The exact-reference
 tests elsewhere stay in float64.
 """
 
@@ -66,6 +67,6 @@ def test_float32_gives_the_same_mesh(both):
     assert abs(len(va) - len(vb)) <= 1e-3 * len(va)
     d = np.concatenate([cKDTree(va).query(vb)[0], cKDTree(vb).query(va)[0]])
     q50, q95, q99 = np.quantile(d, [0.5, 0.95, 0.99]) / cfg.resolution
-    print(f"vertex offsets float32 vs float64, cells: median {q50:.2g}, 95% {q95:.2g}, 99% {q99:.2g}")
+    print(f"float32 vertex offsets, cells: median {q50:.2g}, 95% {q95:.2g}, 99% {q99:.2g}")
     assert q95 <= 0.01 and q99 <= 0.02
     assert b["mesh"].vertices.dtype == a["mesh"].vertices.dtype

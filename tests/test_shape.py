@@ -221,7 +221,9 @@ def test_cluster_command_with_meshes_and_labels(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_generated_benchmark_clusters_by_shape(tmp_path):
-    """Three boxes, cylinders and ellipsoids each, sampled with noise and reconstructed by GPIS."""
+    """Three boxes, cylinders and ellipsoids each, sampled all round with noise and
+    reconstructed by GPIS (the original benchmark; the realistic one with 3 per class,
+    seed 0, gives ARI 0.48: one single-view box becomes its own cluster)."""
     out = tmp_path / "bench"
     assert (
         main(
@@ -229,6 +231,7 @@ def test_generated_benchmark_clusters_by_shape(tmp_path):
                 "cluster",
                 "--benchmark",
                 "3",
+                "--uniform-scans",
                 "--points",
                 "1500",
                 "--clusters",

@@ -14,13 +14,16 @@ from ..experiments.clustering import (
     object_mesh,
     read_labels,
 )
+from ..shape.features import DEFAULT_RADIUS, FEATURE_METHODS
 from .options import (
     bandwidth,
     check_inputs,
     check_out,
     defaults,
+    fraction,
     natural,
     non_negative,
+    positive,
     positive_int,
 )
 from .progress import Status
@@ -44,19 +47,63 @@ def add_parser(sub) -> None:
         help="number of clusters (default: eigengap)",
     )
     p.add_argument("--labels", help="CSV of 'file,label' rows, for scores")
-    p.add_argument("--meshes", action="store_true", help="use the files as meshes (no GPIS)")
+    p.add_argument(
+        "--meshes",
+        action="store_true",
+        help="use the files as meshes (no GPIS); with --benchmark: the generated meshes at "
+        "random resolutions with noisy vertices",
+    )
     p.add_argument(
         "--benchmark",
         type=positive_int,
         default=None,
         metavar="N",
-        help="instead of files: N generated boxes, cylinders and ellipsoids each",
+        help="instead of files: N generated boxes, cylinders and ellipsoids each, scanned "
+        "under random conditions (800-3000 points, 0.25-1%% noise, full or 1-3 views)",
+    )
+    p.add_argument(
+        "--uniform-scans",
+        action="store_true",
+        help="benchmark: every object sampled all round at --points with --noise (the "
+        "original benchmark)",
     )
     p.add_argument(
         "--noise",
         type=non_negative,
         default=defaults(benchmark_meshes)["noise_pct"],
-        help="benchmark: noise, %% of each object's diagonal (default %(default)s)",
+        help="--uniform-scans: noise, %% of each object's diagonal (default %(default)s)",
+    )
+    p.add_argument(
+        "--sample-noise",
+        type=non_negative,
+        default=d["sample_noise"],
+        help="files through GPIS: Gaussian noise std added to the samples, input units "
+        "(default %(default)s)",
+    )
+    p.add_argument(
+        "--features",
+        choices=FEATURE_METHODS,
+        default=d["features"],
+        help="curvature features: 'quadric' (default; quadric fits in a ball, independent "
+        "of the triangulation) or 'vertex' (libigl per vertex, the thesis's)",
+    )
+    p.add_argument(
+        "--radius",
+        type=fraction,
+        default=d["relative_radius"],
+        help=f"curvature neighbourhood radius, fraction of each object's bounding-box "
+        f"diagonal (default {DEFAULT_RADIUS} for quadric, 0.025 for vertex)",
+    )
+    p.add_argument(
+        "--compression",
+        type=positive,
+        default=d["compression"],
+        help="features enter the kernel as arcsinh(k / C), C in 1 / diagonal (default %(default)s)",
+    )
+    p.add_argument(
+        "--raw-curvatures",
+        action="store_true",
+        help="no compression: the kernel sees the curvatures themselves",
     )
     p.add_argument(
         "--points",
@@ -80,6 +127,10 @@ def run(args: argparse.Namespace) -> int:
         n_clusters=args.clusters,
         bandwidth=args.bandwidth,
         n_points=args.points,
+        sample_noise=args.sample_noise,
+        features=args.features,
+        relative_radius=args.radius,
+        compression=None if args.raw_curvatures else args.compression,
         seed=args.seed,
         pictures=not args.no_pictures,
     )
@@ -91,7 +142,12 @@ def run(args: argparse.Namespace) -> int:
     with Status("cluster", enabled=not args.no_progress) as status:
         if args.benchmark is not None:
             names, labels, meshes = benchmark_meshes(
-                args.benchmark, cfg, noise_pct=args.noise, progress=status
+                args.benchmark,
+                cfg,
+                realistic=not args.uniform_scans,
+                as_mesh=args.meshes,
+                noise_pct=args.noise,
+                progress=status,
             )
         else:
             names = [Path(f).name for f in args.files]

@@ -1,22 +1,30 @@
 """A generated clustering benchmark: boxes, cylinders and ellipsoids of varied proportions.
 
-Each object is a mesh with seeded random proportions, sampled with noise and
-reconstructed by GPIS, so the clustering sees what a sensor-to-shape pipeline gives.
+:func:`benchmark_objects` gives the clean meshes. :func:`benchmark_scans` turns each into
+what a sensor gives, with seeded, per-object conditions: a point count of 800, 1,500 or
+3,000, Gaussian noise of 0.25-1% of the diagonal, and either the whole surface or only
+what one to three depth views see (every class here is convex, so a point is seen from a
+distant camera exactly when its face looks towards it). :func:`scan_mesh` gives the mesh
+path's counterpart: the same surface at a random resolution with noisy vertices.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-__all__ = ["CLASSES", "benchmark_objects"]
+from ..exceptions import InputError
+
+__all__ = ["CLASSES", "ScanCondition", "benchmark_objects", "benchmark_scans", "scan_mesh"]
 
 CLASSES = ("box", "cylinder", "ellipsoid")
 
 
-def _ellipsoid(axes: np.ndarray):
+def _ellipsoid(axes: np.ndarray, subdivisions: int = 4):
     import trimesh
 
-    m = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
     m.vertices = m.vertices * axes
     return m
 
@@ -52,3 +60,89 @@ def benchmark_objects(n_per_class: int = 4, seed: int = 0) -> list[tuple[str, st
         )
         out.append((f"ellipsoid{i}", "ellipsoid", _ellipsoid(size * axes)))
     return out
+
+
+@dataclasses.dataclass(frozen=True)
+class ScanCondition:
+    """How one object is scanned: points, noise (% of the diagonal), views (0: all round)."""
+
+    n_points: int
+    noise_pct: float
+    views: int
+
+    @property
+    def label(self) -> str:
+        seen = "full" if self.views == 0 else f"{self.views}view"
+        return f"{seen}-{self.n_points}pt-{self.noise_pct:g}%"
+
+
+def draw_condition(rng: np.random.Generator) -> ScanCondition:
+    """A random scan condition (seeded by ``rng``)."""
+    return ScanCondition(
+        n_points=int(rng.choice([800, 1500, 3000])),
+        noise_pct=float(rng.choice([0.25, 0.5, 1.0])),
+        views=int(rng.choice([0, 1, 2, 3])),
+    )
+
+
+def _directions(k: int, rng: np.random.Generator) -> np.ndarray:
+    """k unit view directions (towards the camera), seeded, from above the equator."""
+    d = rng.normal(size=(k, 3))
+    d[:, 2] = np.abs(d[:, 2]) + 0.3
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def scan_points(mesh, cond: ScanCondition, seed: int = 0) -> np.ndarray:
+    """(n, 3) noisy samples of a convex ``mesh`` as scanned under ``cond``.
+
+    With ``cond.views`` > 0, surface samples are kept where their face looks towards at
+    least one of that many seeded view directions (exact visibility for a convex object
+    and a distant camera); ``cond.n_points`` of the visible ones are returned.
+    """
+    import trimesh
+
+    if cond.n_points < 4 or cond.noise_pct < 0 or cond.views < 0:
+        raise InputError(f"invalid scan condition {cond}")
+    rng = np.random.default_rng(seed)
+    pts, face = trimesh.sample.sample_surface(mesh, 8 * cond.n_points, seed=seed)
+    if cond.views:
+        dirs = _directions(cond.views, rng)
+        seen = (mesh.face_normals[face] @ dirs.T > 0.05).any(axis=1)
+        pts = pts[seen]
+    pts = pts[rng.choice(len(pts), cond.n_points, replace=len(pts) < cond.n_points)]
+    std = cond.noise_pct / 100 * float(np.linalg.norm(mesh.extents))
+    return pts + std * rng.normal(size=pts.shape)
+
+
+def benchmark_scans(
+    n_per_class: int = 4, seed: int = 0
+) -> list[tuple[str, str, np.ndarray, ScanCondition]]:
+    """``[(name, class, points (n, 3), condition), ...]``: :func:`benchmark_objects` scanned
+    under seeded random conditions (:func:`draw_condition`)."""
+    rng = np.random.default_rng(seed + 1000)
+    out = []
+    for i, (name, cls, mesh) in enumerate(benchmark_objects(n_per_class, seed)):
+        cond = draw_condition(rng)
+        out.append((name, cls, scan_points(mesh, cond, seed + i), cond))
+    return out
+
+
+def scan_mesh(mesh, seed: int = 0, noise_pct: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``mesh`` at a random resolution (about 1k to 20k faces) with noisy vertices.
+
+    The mesh is split by midpoint subdivision (each step × 4 faces) until it has at
+    least a random target in [1k, 20k] faces (log-uniform), or as it is if it already
+    has more, and each vertex moves by Gaussian noise of ``noise_pct`` % of the diagonal
+    (default: random, 0.1-0.3%). Returns vertices (V, 3) and faces (F, 3).
+    """
+    import trimesh
+
+    rng = np.random.default_rng(seed)
+    diag = float(np.linalg.norm(mesh.extents))
+    target = float(np.exp(rng.uniform(np.log(1000), np.log(20000))))
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    while len(f) < target:
+        v, f = trimesh.remesh.subdivide(v, f)
+    pct = rng.uniform(0.1, 0.3) if noise_pct is None else noise_pct
+    v = np.asarray(v) + pct / 100 * diag * rng.normal(size=np.shape(v))
+    return v, np.asarray(f)

@@ -18,8 +18,8 @@ import numpy as np
 from ..exceptions import FileFormatError, InputError
 from ..io._atomic import atomic_write
 from ..shape.clustering import cluster_scores, spectral_clustering
-from ..shape.curvature import principal_curvatures
 from ..shape.distance import pairwise_distances
+from ..shape.features import DEFAULT_COMPRESSION, DEFAULT_RADIUS, compress, curvature_features
 from .report import Report
 
 __all__ = [
@@ -39,8 +39,11 @@ class ClusterConfig:
     n_clusters: int | None = None
     bandwidth: float | str = "median"
     max_features: int = 2000
-    relative_radius: float = 0.025
+    features: str = "quadric"
+    relative_radius: float | None = None
+    compression: float | None = DEFAULT_COMPRESSION
     n_points: int = 1500
+    sample_noise: float = 0.0
     num_inducing: int = 200
     seed: int = 0
     pictures: bool = True
@@ -66,31 +69,25 @@ def read_labels(path: str | Path) -> dict[str, str]:
 
 def object_mesh(path: str | Path, *, as_mesh: bool, cfg: ClusterConfig):
     """The mesh of one object: the file itself, or a GPIS reconstruction of its points."""
-    from ..gpis import GPIS
-    from ..gpis.objects import load_object
+    from ..gpis.objects import add_noise, load_object
     from ..io.mesh import read_mesh
 
     if as_mesh:
         return read_mesh(path)
     obj = load_object(path, n_points=cfg.n_points, seed=cfg.seed)
-    g = GPIS(num_inducing=min(cfg.num_inducing, len(obj.points)), seed=cfg.seed).fit(obj.points)
-    # The whole surface (curvatures need no holes): variance_threshold=None, not the
-    # default "auto", which cuts 331 of the teddy's 46,328 faces at 1,500 points.
-    v, f, _ = g.mesh(variance_threshold=None)
-    return v, f
+    return gpis_mesh(add_noise(obj.points, cfg.sample_noise, cfg.seed), cfg)
 
 
 def benchmark_meshes(
     n_per_class: int,
     cfg: ClusterConfig,
     *,
+    realistic: bool = False,
+    as_mesh: bool = False,
     noise_pct: float = 0.5,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[list[str], list[str], list[tuple[np.ndarray, np.ndarray]]]:
-    """GPIS meshes of the generated benchmark (:func:`gpmap3d.datasets.shapes.benchmark_objects`).
-
-    Each object's surface is sampled at ``cfg.n_points`` points, given isotropic Gaussian
-    noise and reconstructed by a GPIS with ``cfg.num_inducing`` inducing variables.
+    """Meshes of the generated benchmark (:mod:`gpmap3d.datasets.shapes`).
 
     Parameters
     ----------
@@ -98,14 +95,24 @@ def benchmark_meshes(
         Objects per class (boxes, cylinders, ellipsoids): 3 × ``n_per_class`` in all.
     cfg : ClusterConfig
         ``n_points``, ``num_inducing`` and ``seed`` (shapes, samples, noise and GPIS).
+    realistic : bool
+        Scan each object under its own seeded condition
+        (:func:`~gpmap3d.datasets.shapes.benchmark_scans`: 800-3,000 points, 0.25-1%
+        noise, all round or one to three views; what ``gpmap3d cluster --benchmark``
+        does); else ``cfg.n_points`` all-round samples with ``noise_pct`` noise (the
+        original benchmark, the default here).
+    as_mesh : bool
+        No GPIS: each mesh itself at a random resolution (1k-20k faces) with noisy
+        vertices (:func:`~gpmap3d.datasets.shapes.scan_mesh`).
     noise_pct : float
-        Noise standard deviation, % of each object's bounding-box diagonal.
+        Noise standard deviation of the non-realistic samples, % of the diagonal.
     progress : callable, optional
         Called with a short message before each object.
 
     Returns
     -------
     names : list of str
+        Object names; with ``realistic``, the scan condition is appended.
     labels : list of str
         The class of each object.
     meshes : list of ((V, 3) ndarray, (F, 3) ndarray)
@@ -113,23 +120,43 @@ def benchmark_meshes(
     """
     import trimesh
 
-    from ..datasets.shapes import benchmark_objects
-    from ..gpis import GPIS
+    from ..datasets.shapes import benchmark_objects, benchmark_scans, scan_mesh
     from ..gpis.objects import add_noise
 
     say = progress or (lambda m: None)
     names, labels, meshes = [], [], []
-    for name, cls, mesh in benchmark_objects(n_per_class, seed=cfg.seed):
+    if as_mesh:
+        for i, (name, cls, mesh) in enumerate(benchmark_objects(n_per_class, seed=cfg.seed)):
+            v, f = scan_mesh(mesh, seed=cfg.seed + i)
+            names.append(f"{name}-{len(f)}f")
+            labels.append(cls)
+            meshes.append((v, f))
+        return names, labels, meshes
+    if realistic:
+        scans = [(f"{n}-{c.label}", k, p) for n, k, p, c in benchmark_scans(n_per_class, cfg.seed)]
+    else:
+        scans = []
+        for name, cls, mesh in benchmark_objects(n_per_class, seed=cfg.seed):
+            pts, _ = trimesh.sample.sample_surface(mesh, cfg.n_points, seed=cfg.seed)
+            std = noise_pct / 100 * float(np.linalg.norm(mesh.extents))
+            scans.append((name, cls, add_noise(pts, std, cfg.seed)))
+    for name, cls, pts in scans:
         say(f"GPIS of {name}")
-        pts, _ = trimesh.sample.sample_surface(mesh, cfg.n_points, seed=cfg.seed)
-        std = noise_pct / 100 * float(np.linalg.norm(mesh.extents))
-        pts = add_noise(pts, std, cfg.seed)
-        g = GPIS(num_inducing=cfg.num_inducing, seed=cfg.seed).fit(pts)
-        v, f, _ = g.mesh(variance_threshold=None)  # the whole surface, as object_mesh
         names.append(name)
         labels.append(cls)
-        meshes.append((v, f))
+        meshes.append(gpis_mesh(pts, cfg))
     return names, labels, meshes
+
+
+def gpis_mesh(points: np.ndarray, cfg: ClusterConfig) -> tuple[np.ndarray, np.ndarray]:
+    """GPIS mesh (vertices, faces) of one object's points, the whole surface."""
+    from ..gpis import GPIS
+
+    g = GPIS(num_inducing=min(cfg.num_inducing, len(points)), seed=cfg.seed).fit(points)
+    # The whole surface (curvatures need no holes): variance_threshold=None, not the
+    # default "auto", which cuts 331 of the teddy's 46,328 faces at 1,500 points.
+    v, f, _ = g.mesh(variance_threshold=None)
+    return v, f
 
 
 def cluster_meshes(
@@ -149,7 +176,15 @@ def cluster_meshes(
     feats = []
     for name, (v, f) in zip(names, meshes, strict=True):
         say(f"curvatures of {name}")
-        feats.append(principal_curvatures(v, f, relative_radius=cfg.relative_radius).features)
+        k = curvature_features(
+            v,
+            f,
+            method=cfg.features,
+            relative_radius=cfg.relative_radius,
+            n_points=cfg.max_features,
+            seed=cfg.seed,
+        )
+        feats.append(compress(k, cfg.compression))
     say("distances")
     D = pairwise_distances(
         feats, bandwidth=cfg.bandwidth, max_features=cfg.max_features, seed=cfg.seed
@@ -217,7 +252,8 @@ def _report(r: dict) -> Report:
     rep = Report("Object clustering")
     rep.paragraph(
         f"{len(r['files'])} objects, {r['n_clusters']} clusters (spectral clustering, "
-        "Ng-Jordan-Weiss, on MMD distances between principal-curvature features)."
+        "Ng-Jordan-Weiss, on MMD distances between principal-curvature features: "
+        f"{_feature_words(r['config'])})."
     )
     if "scores" in r:
         s = r["scores"]
@@ -240,6 +276,16 @@ def _report(r: dict) -> Report:
     if "figures" in r:
         rep.figures(r["figures"])
     return rep
+
+
+def _feature_words(cfg: dict) -> str:
+    rr = cfg.get("relative_radius")
+    if cfg.get("features", "quadric") == "vertex":
+        words = f"libigl per vertex, radius {0.025 if rr is None else rr:g} × diagonal"
+    else:
+        words = f"quadric fits in a ball of {DEFAULT_RADIUS if rr is None else rr:g} × diagonal"
+    c = cfg.get("compression")
+    return words + (f", kernel on arcsinh(k / {c:g})" if c else ", kernel on k")
 
 
 def labels_for(files: Sequence[str], table: dict[str, str]) -> list[str]:

@@ -3,16 +3,22 @@
 from .clustering import SpectralResult, affinity, cluster_scores, purity, spectral_clustering
 from .curvature import Curvatures, principal_curvatures
 from .distance import kernel_mean, mmd, pairwise_distances
+from .features import compress, curvature_features
+from .quadric import SurfaceCurvatures, surface_curvatures
 
 __all__ = [
     "Curvatures",
     "SpectralResult",
+    "SurfaceCurvatures",
     "affinity",
     "cluster_scores",
+    "compress",
+    "curvature_features",
     "kernel_mean",
     "mmd",
     "pairwise_distances",
     "principal_curvatures",
     "purity",
     "spectral_clustering",
+    "surface_curvatures",
 ]

@@ -36,14 +36,26 @@ def subsample(features: np.ndarray, max_features: int | None, seed: int = 0) -> 
     return features[np.sort(idx)]
 
 
-def kernel_mean(A: np.ndarray, B: np.ndarray, bandwidth: float = 1.0, chunk: int = 4096) -> float:
-    """``g(A, B)``: the mean of exp(−|a − b|² / h²) over all pairs of rows."""
+def kernel_mean(A: np.ndarray, B: np.ndarray, bandwidth: float = 1.0, chunk: int = 2048) -> float:
+    """``g(A, B)``: the mean of exp(−|a − b|² / h²) over all pairs of rows.
+
+    Computed as exp((2 a·b − |a|² − |b|²) / h²) with one matrix product per chunk of A
+    (clamped at exponent 0 against round-off), which needs no (chunk, m, d) temporary.
+    """
     check_positive(bandwidth, "bandwidth")
+    A = np.asarray(A, dtype=np.float64) / bandwidth
+    B = np.asarray(B, dtype=np.float64) / bandwidth
+    bb = (B * B).sum(1)
     total = 0.0
     for i in range(0, len(A), chunk):
         a = A[i : i + chunk]
-        G = ((a[:, None, :] - B[None, :, :]) ** 2).sum(-1)  # (chunk, m)
-        total += float(np.exp(-G / bandwidth**2).sum())
+        E = a @ B.T  # (chunk, m)
+        E *= 2.0
+        E -= (a * a).sum(1)[:, None]
+        E -= bb[None, :]
+        np.minimum(E, 0.0, out=E)
+        np.exp(E, out=E)
+        total += float(E.sum())
     return total / (len(A) * len(B))
 
 

@@ -5,6 +5,8 @@ checks that the map is bit-identical to the map before the scan, that it still a
 queries and meshes, and that retrying the scan gives exactly the map of an unbroken run.
 """
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -65,11 +67,12 @@ SMALL_BATCHES = dict(batch_bytes=200_000)
 
 @pytest.mark.parametrize("update", ["cell", "block"])
 @pytest.mark.parametrize(
-    "exc", [NumericalError("injected"), MemoryError(), KeyboardInterrupt()], ids=type
+    "exc_type", [NumericalError, MemoryError, KeyboardInterrupt], ids=lambda t: t.__name__
 )
 def test_broken_update_leaves_map_as_before_and_retry_is_exact(
-    update, exc, small_scans, monkeypatch
+    update, exc_type, small_scans, monkeypatch
 ):
+    exc = exc_type("injected")  # a new one per test: a raised exception keeps its frames
     with config.override(**SMALL_BATCHES):
         ref = new_map(update)
         for scan in small_scans[:2]:
@@ -91,6 +94,8 @@ def test_broken_update_leaves_map_as_before_and_retry_is_exact(
         monkeypatch.undo()
         assert_same(snapshot(m), before)
         assert m.n_blocks == len(before["codes"])
+        # No worker thread of the broken update outlives it.
+        assert not [t for t in threading.enumerate() if t.name.startswith("gpmap3d-batch")]
         m.mesh()  # the map is whole: queries and meshes work
         m.update(*small_scans[1])  # a retry counts the scan once
         assert_same(snapshot(m), snapshot(ref))

@@ -121,7 +121,11 @@ class BlockMap:
         seconds : float
             Time spent fusing (not computing the increments), seconds.
         """
-        with self._transaction() as touch:
+        # Closing a streamed batch generator at once (not when the traceback that holds
+        # it dies) stops the engine's worker threads right after a failure.
+        stream = iter(increments)
+        closing = contextlib.closing(stream) if hasattr(stream, "close") else contextlib.nullcontext()
+        with closing, self._transaction() as touch:
             t0 = time.perf_counter()
             n0 = len(self)
             rows, n_new = self.insert(codes)
@@ -130,7 +134,7 @@ class BlockMap:
                 touch(old)
                 self.state.forget(old, keep)
             seconds = time.perf_counter() - t0
-            for blocks, a, b in increments:
+            for blocks, a, b in stream:
                 t0 = time.perf_counter()
                 touch(rows[blocks])
                 self.state.add(rows[blocks], a, b)

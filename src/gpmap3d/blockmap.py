@@ -124,7 +124,9 @@ class BlockMap:
         # Closing a streamed batch generator at once (not when the traceback that holds
         # it dies) stops the engine's worker threads right after a failure.
         stream = iter(increments)
-        closing = contextlib.closing(stream) if hasattr(stream, "close") else contextlib.nullcontext()
+        closing = (
+            contextlib.closing(stream) if hasattr(stream, "close") else contextlib.nullcontext()
+        )
         with closing, self._transaction() as touch:
             t0 = time.perf_counter()
             n0 = len(self)

@@ -48,7 +48,6 @@ def test_update_estimate_bounds_the_state_it_allocates(update, small_scans):
             m.grid.cells_per_block,
             8,
             stats.n_blocks,
-            stats.n_new_blocks,
             config.settings.batch_bytes,
         )
         grown.append((m.nbytes - before, est))

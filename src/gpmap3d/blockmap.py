@@ -84,7 +84,7 @@ class BlockMap:
         ``KeyboardInterrupt``, a lost Dask worker) the copies go back, the blocks
         appended meanwhile are dropped, the index is restored, and the exception goes on.
         """
-        n0, index0 = len(self), (self.index.codes, self.index._sorted, self.index._perm)
+        n0, index0 = len(self), self.index.snapshot()
         undo: list[tuple[np.ndarray, InformationState]] = []
         saved = np.zeros(n0, dtype=bool)
 
@@ -101,7 +101,7 @@ class BlockMap:
             for old, copy in reversed(undo):
                 self.state.put(old, copy)
             self.state.truncate(n0)
-            self.index.codes, self.index._sorted, self.index._perm = index0
+            self.index.restore(index0)
             raise
 
     def apply(

@@ -160,6 +160,15 @@ class BlockIndex:
         """Memory of the index, bytes (24 per block)."""
         return self.codes.nbytes + self._sorted.nbytes + self._perm.nbytes
 
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The index's arrays, for :meth:`restore` (:meth:`insert` replaces them, never
+        changes them in place, so no copy is needed)."""
+        return self.codes, self._sorted, self._perm
+
+    def restore(self, snapshot: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """Go back to the state of :meth:`snapshot`."""
+        self.codes, self._sorted, self._perm = snapshot
+
     def lookup(self, codes: np.ndarray) -> np.ndarray:
         """Rows (N,) int64 of ``codes`` (N,), −1 where a code is absent."""
         codes = np.asarray(codes, dtype=np.int64)

@@ -197,7 +197,7 @@ class GPMap(MapOccupancy, MapFiles, Queries):
         mode, n_max = self.update_mode, self.max_points_per_gp
         need = memory.map_fixed_bytes(mode, q, size, n_max, threads.worker_count())
         if n_blocks:
-            need += memory.update_bytes(mode, q, size, n_blocks, n_new, settings.batch_bytes)
+            need += memory.update_bytes(mode, q, size, n_blocks, settings.batch_bytes)
             what = f"an update touching {n_blocks} blocks ({n_new} new) of {q} cells"
             hint = "split the scan, crop() the map, or use coarser cells or smaller blocks"
         else:

@@ -123,11 +123,9 @@ def map_fixed_bytes(
     return fixed
 
 
-def update_bytes(
-    update: str, n_cells: int, itemsize: int, n_blocks: int, n_new: int, batch: int
-) -> int:
-    """One update touching ``n_blocks`` blocks of which ``n_new`` are new, bytes: the new
-    blocks' state, the undo log of the old ones (:meth:`~gpmap3d.blockmap.BlockMap.apply`),
+def update_bytes(update: str, n_cells: int, itemsize: int, n_blocks: int, batch: int) -> int:
+    """One update touching ``n_blocks`` blocks, bytes: the new blocks' state and the undo
+    log of the old ones (:meth:`~gpmap3d.blockmap.BlockMap.apply`), one block each,
     and the increments: all (K, m³) sums at once for cell updates, a few ``batch``-byte
     batches in flight for block updates."""
     # Every block once: a new row, or the undo copy of an old one.

@@ -191,19 +191,8 @@ class GPMap(MapOccupancy, MapFiles, Queries):
             )
 
     def _check_memory(self, n_blocks: int, n_new: int) -> None:
-        """Refuse (InputError) a construction (0 blocks) or an update touching ``n_blocks``
-        blocks, ``n_new`` of them new, whose memory estimate exceeds the limit."""
-        q, size = self.grid.cells_per_block, self.dtype.itemsize
-        mode, n_max = self.update_mode, self.max_points_per_gp
-        need = memory.map_fixed_bytes(mode, q, size, n_max, threads.worker_count())
-        if n_blocks:
-            need += memory.update_bytes(mode, q, size, n_blocks, settings.batch_bytes)
-            what = f"an update touching {n_blocks} blocks ({n_new} new) of {q} cells"
-            hint = "split the scan, crop() the map, or use coarser cells or smaller blocks"
-        else:
-            what = f"GPMap(resolution={self.resolution:g}, block_size={self.block_size:g})"
-            hint = f"{q} cells per block is too many: use a larger resolution or smaller blocks"
-        memory.check(need, what, hint, self.device)
+        """The memory guard (:func:`gpmap3d.memory.check_map`)."""
+        memory.check_map(self, n_blocks, n_new)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -262,6 +251,12 @@ class GPMap(MapOccupancy, MapFiles, Queries):
         return self._n_updates
 
     @property
+    def scan_origins(self) -> np.ndarray:
+        """(S, 3) sensor origin of each scan fused so far (the mean of its rays' origins),
+        metres; a copy."""
+        return self._scan_origins.copy()
+
+    @property
     def block_keys(self) -> np.ndarray:
         """(K, 3) int64 keys of the predicted blocks, in insertion order."""
         return self._blocks.keys
@@ -283,6 +278,7 @@ class GPMap(MapOccupancy, MapFiles, Queries):
         """Forget all data (the map returns to the prior); keeps every parameter."""
         self._rng = np.random.default_rng(self.seed)
         self._n_updates = 0
+        self._scan_origins = np.zeros((0, 3))
         self._theta = self._hp.tensors(self.dtype, self.device)
         self._offsets = torch.as_tensor(
             self.grid.cell_offsets(), dtype=self.dtype, device=self.device
@@ -344,6 +340,7 @@ class GPMap(MapOccupancy, MapFiles, Queries):
         self._plsc_stale = self._auto_plsc
         # 7. Stats.
         self._n_updates += 1
+        self._scan_origins = np.vstack([self._scan_origins, scan.origins.mean(axis=0)])
         self.last_update_ = UpdateStats(
             scan=self._n_updates - 1,
             n_points=len(scan),

@@ -56,6 +56,7 @@ class MapFiles:
             self.calibration.restore(*calib)
             raise
         self._n_updates += other.n_updates
+        self._scan_origins = np.vstack([self._scan_origins, other._scan_origins])
         self._plsc_stale = self._auto_plsc
         return self
 

@@ -19,6 +19,7 @@ import os
 
 import torch
 
+from . import threads
 from .config import settings
 from .exceptions import InputError
 
@@ -26,6 +27,7 @@ __all__ = [
     "available_bytes",
     "block_bytes",
     "check",
+    "check_map",
     "limit",
     "map_fixed_bytes",
     "mesh_bytes",
@@ -139,3 +141,20 @@ def mesh_bytes(n_blocks: int, n_cells: int, tile_volume: int) -> int:
     """Marching cubes over ``n_blocks`` blocks, bytes: the fields on the host, each cell's
     lattice index and tile, and one dense tile of ``tile_volume`` cells."""
     return n_blocks * n_cells * (2 * 8 + 3 * 8 * 3 + 8) + 6 * 8 * int(tile_volume)
+
+
+def check_map(m, n_blocks: int = 0, n_new: int = 0) -> None:
+    """Refuse (InputError) the construction of map ``m`` (``n_blocks`` 0) or an update or
+    merge touching ``n_blocks`` of its blocks, ``n_new`` of them new, whose estimate
+    exceeds :func:`limit`."""
+    q, size = m.grid.cells_per_block, m.dtype.itemsize
+    mode, n_max = m.update_mode, m.max_points_per_gp
+    need = map_fixed_bytes(mode, q, size, n_max, threads.worker_count())
+    if n_blocks:
+        need += update_bytes(mode, q, size, n_blocks, settings.batch_bytes)
+        what = f"an update touching {n_blocks} blocks ({n_new} new) of {q} cells"
+        hint = "split the scan, crop() the map, or use coarser cells or smaller blocks"
+    else:
+        what = f"GPMap(resolution={m.resolution:g}, block_size={m.block_size:g})"
+        hint = f"{q} cells per block is too many: use a larger resolution or smaller blocks"
+    check(need, what, hint, m.device)

@@ -19,6 +19,12 @@ bounded by what the header allows, and the values are checked (:func:`read_map_f
 ``xi_w``, ``lam_w``
     (K, Q) and (K, Q, Q), block updates: the whitened information of every block (only
     the lower triangle of ``lam_w`` is meaningful).
+``calib_xyz``, ``calib_occupied``
+    (n, 3) and (n,) float64: the occupancy self-calibration reservoir (header field
+    ``calibration`` gives n and the fit); absent in files written before it.
+``scan_origins``
+    (S, 3) float64: the sensor origin of each scan fused (header field
+    ``n_scan_origins`` gives S); absent in files written before it.
 
 The state arrays are :meth:`~gpmap3d.bcm.InformationState.to_arrays` of the map's BCM
 state, and their shapes its ``array_shapes``. :func:`save_map` and :func:`load_map`
@@ -120,6 +126,7 @@ def save_map(m, path: str | os.PathLike, *, rows: np.ndarray | None = None) -> P
         "n_updates": m.n_updates,
         "rng_state": m._rng.bit_generator.state,
         "n_blocks": len(blocks),
+        "n_scan_origins": len(m._scan_origins),
         "cells_per_block": m.grid.cells_per_block,
         "calibration": {
             **m.calibration.header(),
@@ -131,6 +138,7 @@ def save_map(m, path: str | os.PathLike, *, rows: np.ndarray | None = None) -> P
         **blocks.to_arrays(),
         "calib_xyz": m.calibration.xyz,
         "calib_occupied": m.calibration.occupied.astype(np.float64),
+        "scan_origins": m._scan_origins,
     }
     return write_map_file(path, header, arrays)
 
@@ -170,6 +178,8 @@ def load_map(path: str | os.PathLike, cls: type, *, device: str = "cpu", executo
                 m._plsc_stale = bool(calib["stale"])
         except (TypeError, ValueError, KeyError, IndexError) as exc:
             raise FileFormatError(f"{path}: invalid occupancy calibration: {exc}") from None
+    if "scan_origins" in arrays:  # maps written before scan origins were kept have none
+        m._scan_origins = arrays.pop("scan_origins")
     m._blocks.append_arrays(arrays)
     m._n_updates = header["n_updates"]
     m.executor = connect(executor)  # last: a scheduler error is not a file error
@@ -221,7 +231,7 @@ HEADER_FIELDS = {
     "cells_per_block": int,
 }
 #: Fields that older files of the same version lack.
-OPTIONAL_FIELDS = {"calibration": dict}
+OPTIONAL_FIELDS = {"calibration": dict, "n_scan_origins": int}
 
 
 def read_map_file(path: str | os.PathLike) -> tuple[dict, dict[str, np.ndarray]]:
@@ -375,6 +385,8 @@ def _array_shapes(path: Path, header: dict) -> dict[str, tuple[int, ...]]:
         if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 10**8:
             raise FileFormatError(f"{path}: invalid calibration sample count {n!r:.60}")
         shapes |= {"calib_xyz": (n, 3), "calib_occupied": (n,)}
+    if "n_scan_origins" in header:
+        shapes["scan_origins"] = (header["n_scan_origins"], 3)
     return shapes
 
 

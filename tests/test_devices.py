@@ -26,7 +26,7 @@ def test_float32_close_to_float64(small_scans):
         ca, cb = a.cells(), b.cells()
         np.abs(ca.mean - cb.mean).max(), np.percentile(np.abs(cb.var / ca.var - 1), 99)
     """
-    a = GPMap(RES, BS, hyperparameters=HP)
+    a = GPMap(RES, BS, dtype="float64", hyperparameters=HP)
     b = GPMap(RES, BS, hyperparameters=HP, dtype="float32")
     for p, o in small_scans:
         a.update(p, o)

@@ -63,6 +63,7 @@ def test_fusion_equals_naive_reference(small_scans, fusion, chunking):
     m = GPMap(
         RES,
         BS,
+        dtype="float64",
         hyperparameters=HP,
         gap=GAP,
         max_points_per_gp=CAP,

@@ -55,7 +55,14 @@ def assert_close(got, want, rtol=1e-8):
 def test_one_scan_equals_exact_gp_per_block(small_scans, device):
     points, origin = small_scans[0]
     m = GPMap(
-        RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, device=device, fusion="bcm"
+        RES,
+        BS,
+        dtype="float64",
+        hyperparameters=HP,
+        max_points_per_gp=None,
+        gap=GAP,
+        device=device,
+        fusion="bcm",
     )
     stats = m.update(points, origin).last_update_
     assert stats.n_chunks == stats.n_blocks == m.n_blocks and stats.jitter == 0
@@ -71,7 +78,14 @@ def test_one_scan_equals_exact_gp_per_block(small_scans, device):
 def test_two_scans_equal_closed_form_cell_bcm(small_scans, device):
     (p1, o1), (p2, o2) = small_scans[:2]
     m = GPMap(
-        RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, device=device, fusion="bcm"
+        RES,
+        BS,
+        dtype="float64",
+        hyperparameters=HP,
+        max_points_per_gp=None,
+        gap=GAP,
+        device=device,
+        fusion="bcm",
     )
     m.update(p1, o1)
     m.update(p2, o2)
@@ -97,7 +111,14 @@ def test_block_update_equals_closed_form_information_fusion(small_scans, device)
     hp = dict(sigma_f=0.1, ell_m=0.02, ell_s=0.05, noise_std=2e-3)
     (p1, o1), (p2, o2) = small_scans[:2]
     m = GPMap(
-        res, bs, hyperparameters=hp, max_points_per_gp=None, gap=GAP, update="block", device=device
+        res,
+        bs,
+        dtype="float64",
+        hyperparameters=hp,
+        max_points_per_gp=None,
+        gap=GAP,
+        update="block",
+        device=device,
     )
     m.update(p1, o1)
     m.update(p2, o2)
@@ -130,6 +151,7 @@ def test_chunked_blocks_equal_bcm_of_chunk_gps(small_scans, device):
     m = GPMap(
         RES,
         BS,
+        dtype="float64",
         hyperparameters=HP,
         max_points_per_gp=cap,
         gap=GAP,
@@ -167,7 +189,9 @@ def test_single_block_with_all_data_equals_batch_gp():
     d = rng.normal(size=(150, 3))
     pts = centre + 0.9 * BS * d / np.linalg.norm(d, axis=1, keepdims=True)  # a sphere of r=1.8 cm
     origin = centre + np.array([0.5, 0.0, 0.0])
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm")
+    m = GPMap(
+        RES, BS, dtype="float64", hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm"
+    )
     m.update(pts, origin)
     X, y = training_points(pts, origin, GAP)
     assert len(extended_block_points(X, key, BS, RES)) == len(X)
@@ -182,10 +206,21 @@ def test_single_block_with_all_data_equals_batch_gp():
     max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 def test_cell_fusion_does_not_depend_on_scan_order(small_scans, order, seed):
-    ref = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm")
+    ref = GPMap(
+        RES, BS, dtype="float64", hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm"
+    )
     for p, o in small_scans:
         ref.update(p, o)
-    m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, seed=seed, fusion="bcm")
+    m = GPMap(
+        RES,
+        BS,
+        dtype="float64",
+        hyperparameters=HP,
+        max_points_per_gp=None,
+        gap=GAP,
+        seed=seed,
+        fusion="bcm",
+    )
     for i in order:
         m.update(*small_scans[i])
     xyz = np.random.default_rng(seed).uniform(-0.1, 0.1, (2000, 3))
@@ -235,7 +270,7 @@ def mapped():
     from gpmap3d.datasets import synthetic
 
     scans = synthetic.demo_scans(n_scans=3, n_rays=(24, 24), noise_std=2e-4, seed=1)
-    m = GPMap(RES, BS, hyperparameters=HP, gap=GAP)
+    m = GPMap(RES, BS, dtype="float64", hyperparameters=HP, gap=GAP)
     for p, o in scans:
         m.update(p, o)
     return m
@@ -286,8 +321,18 @@ def test_fit_occupancy_improves_likelihood(mapped, scene):
 
 def test_block_mode_single_chunk_equals_cell_mode(small_scans):
     p, o = small_scans[0]
-    a = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm")
-    b = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=None, gap=GAP, update="block")
+    a = GPMap(
+        RES, BS, dtype="float64", hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm"
+    )
+    b = GPMap(
+        RES,
+        BS,
+        dtype="float64",
+        hyperparameters=HP,
+        max_points_per_gp=None,
+        gap=GAP,
+        update="block",
+    )
     a.update(p, o)
     b.update(p, o)
     ca, cb = a.cells(), b.cells()
@@ -297,7 +342,7 @@ def test_block_mode_single_chunk_equals_cell_mode(small_scans):
 
 
 def test_update_stats(small_scans):
-    m = GPMap(RES, BS, hyperparameters=HP)
+    m = GPMap(RES, BS, dtype="float64", hyperparameters=HP)
     s = m.update(*small_scans[0]).last_update_
     assert s.scan == 0 and s.n_points == len(small_scans[0][0]) and s.n_train == 2 * s.n_points
     assert s.n_blocks == s.n_new_blocks == m.n_blocks and s.n_chunks >= s.n_blocks
@@ -310,7 +355,7 @@ def test_update_stats(small_scans):
 def test_jitter_is_reported():
     # Duplicate hits with almost no noise make K singular: the ladder must step in.
     pts = np.tile([[0.01, 0.01, 0.01]], (5, 1))
-    m = GPMap(RES, BS, hyperparameters={**HP, "noise_std": 1e-12})
+    m = GPMap(RES, BS, dtype="float64", hyperparameters={**HP, "noise_std": 1e-12})
     s = m.update(pts, [0.5, 0, 0]).last_update_
     assert s.jitter > 0
 
@@ -343,6 +388,7 @@ def test_thinplate_with_long_radius_maps(small_scans):
     m = GPMap(
         RES,
         BS,
+        dtype="float64",
         kernel="thinplate",
         hyperparameters=hp,
         max_points_per_gp=None,
@@ -360,7 +406,7 @@ def test_thinplate_with_long_radius_maps(small_scans):
 
 
 def test_bad_input_leaves_map_unchanged(small_scans):
-    m = GPMap(RES, BS, hyperparameters=HP)
+    m = GPMap(RES, BS, dtype="float64", hyperparameters=HP)
     m.update(*small_scans[0])
     before = m.cells()
     state = m._rng.bit_generator.state
@@ -380,7 +426,7 @@ def test_bad_input_leaves_map_unchanged(small_scans):
 
 
 def test_mesh_before_data_and_hyperparameter_changes(small_scans):
-    m = GPMap(RES, BS, hyperparameters=HP)
+    m = GPMap(RES, BS, dtype="float64", hyperparameters=HP)
     with pytest.raises(NotFittedError):
         m.mesh()
     m.hyperparameters = {"noise_std": 1e-3}

@@ -27,7 +27,9 @@ def saved(tmp_path_factory, small_scans):
     d = tmp_path_factory.mktemp("maps")
     out = {}
     for mode in ("cell", "block"):
-        m = GPMap(RES, BS, hyperparameters=HP, update=mode, max_points_per_gp=60, seed=3)
+        m = GPMap(
+            RES, BS, dtype="float64", hyperparameters=HP, update=mode, max_points_per_gp=60, seed=3
+        )
         m.update(small_scans[0][0][:40], small_scans[0][1])
         out[mode] = (m.save(d / f"{mode}.gpmap"), m.prior_variance)
     return out

@@ -12,7 +12,9 @@ from .conftest import BS, HP, RES
 
 
 def new_map(update="cell", **kw) -> GPMap:
-    return GPMap(RES, BS, hyperparameters=HP, update=update, max_points_per_gp=None, **kw)
+    return GPMap(
+        RES, BS, dtype="float64", hyperparameters=HP, update=update, max_points_per_gp=None, **kw
+    )
 
 
 def info(m: GPMap) -> dict[int, tuple[np.ndarray, np.ndarray]]:

@@ -44,7 +44,14 @@ def mapped(scans, n_threads, update="cell", max_points=10):
     and the order of the sums matters.
     """
     with config.override(threads=n_threads, batch_bytes=2**20):
-        m = GPMap(RES, BS, hyperparameters=HP, max_points_per_gp=max_points, update=update)
+        m = GPMap(
+            RES,
+            BS,
+            dtype="float64",
+            hyperparameters=HP,
+            max_points_per_gp=max_points,
+            update=update,
+        )
         for p, o in scans:
             m.update(p, o)
         with threads.intra_op(1):  # block posteriors: many small factorisations, no stalls

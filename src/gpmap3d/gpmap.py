@@ -37,7 +37,7 @@ from .config import settings
 from .distributed import connect
 from .engine import FUSIONS, ScanProblem
 from .exceptions import InputError, NotFittedError
-from .kernels import Hyperparameters, Kernel, make_kernel, thin_plate_radius
+from .kernels import Hyperparameters, Kernel, check_support, make_kernel
 from .mapfiles import MapFiles
 from .mapoccupancy import MapOccupancy
 from .occupancy import SelfCalibration, default_plsc
@@ -101,8 +101,11 @@ class GPMap(MapOccupancy, MapFiles, Queries):
         0 (default): the paper's static map, every scan counts forever.
     device : str
         Torch device, ``"cpu"`` (default) or ``"cuda"``.
-    dtype : {"float64", "float32"}
-        Precision of the GP computations (default float64).
+    dtype : {"float32", "float64"}, optional
+        Precision of the GP computations and the map state. Default: float32 for cell
+        updates (it changes no occupancy or mesh decision on the bunny,
+        ``tests/test_precision.py``, and is 1.5× faster), float64 for block updates
+        (their m³ × m³ information matrices). Training always runs in float64.
     executor : dask.distributed.Client or str, optional
         Run each scan's local GPs as tasks on a Dask cluster: a client, or a scheduler
         address such as ``"tcp://host:8786"`` (see :func:`gpmap3d.distributed.connect`).
@@ -142,7 +145,7 @@ class GPMap(MapOccupancy, MapFiles, Queries):
         occupancy_beta: float | None = None,
         forgetting: float = 0.0,
         device: str = "cpu",
-        dtype: str = "float64",
+        dtype: str | None = None,
         executor=None,
     ) -> None:
         self.grid = BlockGrid(resolution, block_size)
@@ -172,6 +175,8 @@ class GPMap(MapOccupancy, MapFiles, Queries):
             a0 if occupancy_alpha is None else check_positive(occupancy_alpha, "occupancy_alpha"),
             b0 if occupancy_beta is None else check_finite(occupancy_beta, "occupancy_beta"),
         )
+        if dtype is None:
+            dtype = "float32" if self.update_mode == "cell" else "float64"
         self.dtype = _DTYPES[check_choice(dtype, "dtype", tuple(_DTYPES))]
         self.device = check_device(device)
         self._check_support()
@@ -180,15 +185,7 @@ class GPMap(MapOccupancy, MapFiles, Queries):
         self.reset()
 
     def _check_support(self) -> None:
-        """A thin-plate kernel must cover every distance inside an extended block."""
-        radius = thin_plate_radius(self.kernel, self._hp.to_dict())
-        need = self.extended_diagonal
-        if radius is not None and radius < need:
-            raise InputError(
-                f"the thin-plate kernel's radius R={radius:g} m is shorter than the diagonal "
-                f"of an extended block ({need:.4g} m); it is not a valid covariance there. "
-                "Set ell_s (or ThinPlate(radius=...)) to at least that, or use smaller blocks"
-            )
+        check_support(self.kernel, self._hp.to_dict(), self.extended_diagonal)
 
     def _check_memory(self, n_blocks: int, n_new: int) -> None:
         """The memory guard (:func:`gpmap3d.memory.check_map`)."""
@@ -487,7 +484,7 @@ class GPMap(MapOccupancy, MapFiles, Queries):
             max_points_per_gp=self.max_points_per_gp,
             chunking=self.chunking,
             device=self.device,
-            dtype=self.dtype,
+            dtype=torch.float64,  # the optimiser's gradients need it; training is offline
             **options,
         )
         self._hp = Hyperparameters.from_any(result.hyperparameters)

@@ -16,9 +16,10 @@ Hyperparameter names (Kim & Kim 2014, Sec. 4.3):
 Products are written ``Matern32() * Sparse()`` or as the spec string ``"matern32*sparse"``.
 
 A kernel structure may have a fused compiled implementation (:data:`FUSED`, keyed by
-:func:`structure`): ``matern32*sparse`` on float64 CPU tensors without gradient is
-evaluated by :mod:`gpmap3d.ckernel` where it is built and ``settings.compiled_kernel``
-is on; everything else uses the torch formulas below, which give the same numbers.
+:func:`structure`): ``matern32*sparse`` on CPU tensors without gradient is evaluated
+by :mod:`gpmap3d.ckernel` (float64 or float32) where it is built and
+``settings.compiled_kernel`` is on; everything else uses the torch formulas below, which
+give the same numbers.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ __all__ = [
     "Sparse",
     "SquaredExponential",
     "ThinPlate",
+    "check_support",
     "covariance_backend",
     "distances",
     "fused_covariance",
@@ -354,6 +356,18 @@ def thin_plate_radius(kernel: Kernel, theta: Mapping[str, float]) -> float | Non
         if isinstance(f, ThinPlate):
             return f.radius if f.radius is not None else float(theta["ell_s"])
     return None
+
+
+def check_support(kernel: Kernel, theta: Mapping[str, float], need: float) -> None:
+    """Refuse (InputError) a thin-plate factor whose radius is shorter than ``need``
+    (metres, the diagonal of an extended block): it is no valid covariance there."""
+    radius = thin_plate_radius(kernel, theta)
+    if radius is not None and radius < need:
+        raise InputError(
+            f"the thin-plate kernel's radius R={radius:g} m is shorter than the diagonal "
+            f"of an extended block ({need:.4g} m); it is not a valid covariance there. "
+            "Set ell_s (or ThinPlate(radius=...)) to at least that, or use smaller blocks"
+        )
 
 
 Covariance = Callable[

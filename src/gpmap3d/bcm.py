@@ -92,7 +92,7 @@ class CellState(InformationState):
 
     @property
     def nbytes(self) -> int:
-        """Memory of the state, bytes: ξ and λ, 16 bytes per cell in float64."""
+        """Memory of the state, bytes: ξ and λ, 8 bytes per cell in float32, 16 in float64."""
         return self.xi.nbytes + self.lam.nbytes
 
     def take(self, rows: np.ndarray) -> CellState:

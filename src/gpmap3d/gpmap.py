@@ -238,8 +238,8 @@ class GPMap(MapOccupancy, MapFiles, Queries):
     @property
     def nbytes(self) -> int:
         """Memory of the map state, bytes: the BCM information of every predicted block
-        (in pages) and the block index. Cell updates keep 16 bytes per cell in float64
-        (ξ and λ); block updates keep an m³ × m³ matrix per block."""
+        (in pages) and the block index. Cell updates keep ξ and λ, 8 bytes per cell in
+        float32 (16 in float64); block updates keep an m³ × m³ matrix per block."""
         return self._blocks.nbytes
 
     @property

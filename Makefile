@@ -7,6 +7,7 @@ VENV := .venv
 BUILD_INPUTS := pyproject.toml setup.py src/gpmap3d/_ckernel.c src/gpmap3d/_ckernel_body.h
 STAMP := $(VENV)/.installed-$(shell cat $(BUILD_INPUTS) | cksum | cut -d' ' -f1)
 DEMO_OUT ?= demo_out
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: demo test lint clean
 
@@ -21,13 +22,15 @@ $(STAMP): $(BUILD_INPUTS)
 demo: $(STAMP)
 	$(VENV)/bin/gpmap3d demo --out $(DEMO_OUT)
 
+# The browser tests need Chromium (Debian's package); installed here when missing.
 test: $(STAMP)
+	@command -v chromium >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq chromium; }
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/pytest
+	GPMAP3D_REQUIRE_BROWSER=1 GPMAP3D_ARTEFACTS=test_artefacts $(VENV)/bin/pytest
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check src
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(DEMO_OUT) test_artefacts .pytest_cache .ruff_cache

@@ -121,6 +121,7 @@ def test_small_demo_scores_its_mesh(tmp_path, capsys):
     assert "mesh distance to the true surface" in text
     assert sorted(p.name for p in out.iterdir()) == [
         "map.gpmap",
+        "map.html",
         "mesh.ply",
         "occupancy.npz",
         "summary.json",

@@ -45,6 +45,7 @@ from .queries import Queries
 from .scans import Scan, training_data
 from .surface import marching_cubes_blocks
 from .types import CellTable, Mesh, Prediction, UpdateStats
+from .viewer.mixin import ViewerMixin
 
 __all__ = ["GPMap"]
 
@@ -56,7 +57,7 @@ TILE_BLOCKS = 16
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
-class GPMap(MapOccupancy, MapFiles, Queries):
+class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin):
     """Gaussian-process occupancy map and surface, updated scan by scan.
 
     Parameters

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from ..experiments.demo import run_demo
+from ..gpmap import GPMap
+from ..viewer import write_html
 from .map import print_summary
 from .options import (
     MAPPING_FILES,
@@ -49,7 +52,7 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    check_out(args.out, MAPPING_FILES)
+    check_out(args.out, (*MAPPING_FILES, "map.html"))
     check_map_options(args)
     with Status("demo", enabled=not args.no_progress) as status:
         summary = run_demo(
@@ -66,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
             progress=status,
         )
     print_summary(summary, args.out)
+    out = Path(args.out)
+    print(f"viewer: {write_html(GPMap.load(out / 'map.gpmap'), out / 'map.html')}")
     err = summary["mesh_error_m"]
     print(
         "mesh distance to the true surface: median {:.2f} mm, 95% {:.2f} mm, max {:.2f} mm".format(

@@ -40,6 +40,7 @@ from .exceptions import InputError, NotFittedError
 from .kernels import Hyperparameters, Kernel, check_support, make_kernel
 from .mapfiles import MapFiles
 from .mapoccupancy import MapOccupancy
+from .nbv import ViewPlanning
 from .occupancy import SelfCalibration, default_plsc
 from .queries import Queries
 from .scans import Scan, training_data
@@ -57,7 +58,7 @@ TILE_BLOCKS = 16
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
-class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin):
+class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
     """Gaussian-process occupancy map and surface, updated scan by scan.
 
     Parameters

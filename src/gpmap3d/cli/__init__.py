@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 from .._version import __version__
 from ..exceptions import GPMapError
-from . import bunny, cluster, config, demo, export, la3dm, merge, reconstruct, study
+from . import bunny, cluster, config, demo, export, la3dm, merge, nbv, reconstruct, study, view
 from . import map as map_
 from .options import EPILOG, OneLineParser
 
@@ -37,7 +37,9 @@ COMMANDS = {
     "study": study,
     "cluster": cluster,
     "export": export,
+    "view": view,
     "merge": merge,
+    "nbv": nbv,
     "config": config,
 }
 

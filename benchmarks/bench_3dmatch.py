@@ -3,7 +3,8 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_3dmatch.py --data ../shared/data/3dmatch_seq01 \\
-        --out 3dmatch_out.json [--sets 0,1,2 2,116,422] [--untrained]
+        --out 3dmatch_out.json [--sets 0,1,2 116,422] [--untrained]
+        [--train sigma_f,ell_m,ell_s,noise_std]
 
 For each frame set: the frames are read with :func:`gpmap3d.datasets.threedmatch.load_3dmatch`
 and back-projected at a stride of 6 pixels (one hit in 36) for the GP map, which is built
@@ -18,8 +19,9 @@ reference point to the nearest vertex) and the F-score at 2 cm. Times are per fr
 ``update`` for the GP map (training apart), Open3D's integration for the TSDF.
 
 Frames 0-2 were used while choosing the training's bounds and prior; 116 and 422 (later
-views of the same room) were kept aside, so the set 2, 116, 422 is the held-out check,
-with the same defaults.
+views of the same room, the data's frames 3 and 4) were kept aside, so the set 116, 422
+is the held-out check, with the same defaults. ``--train`` names the hyperparameters
+``fit_hyperparameters`` trains (default: its own default, the noise).
 """
 
 from __future__ import annotations
@@ -84,12 +86,14 @@ def gp_run(frames, args, train: bool) -> dict:
         m = GPMap(**grid, hyperparameters=scaled)
     if train:
         t0 = time.perf_counter()
-        fit = m.fit_hyperparameters(frames).hyperparameter_fit_
+        options = {"train": args.train.split(",")} if args.train else {}
+        fit = m.fit_hyperparameters(frames, **options).hyperparameter_fit_
         out["training"] = {
             "seconds": time.perf_counter() - t0,
             "trained": fit.trained,
             "gradient": fit.gradient,
             "lml": fit.lml,
+            "heldout_lml": fit.heldout_lml,
             "bounds": fit.bounds,
             "starts": fit.starts,
             "message": fit.message,
@@ -122,7 +126,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="../shared/data/3dmatch_seq01")
     ap.add_argument("--out", default="3dmatch_out.json")
-    ap.add_argument("--sets", nargs="+", default=["0,1,2", "2,116,422"])
+    ap.add_argument("--sets", nargs="+", default=["0,1,2", "116,422"])
+    ap.add_argument("--train", default="", help="names to train, comma-separated")
     ap.add_argument("--stride", type=int, default=6)
     ap.add_argument("--ref-stride", type=int, default=2)
     ap.add_argument("--resolution", type=float, default=0.02)

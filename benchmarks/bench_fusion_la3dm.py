@@ -9,6 +9,11 @@ the hyperparameters trained by ``gpmap3d la3dm``: σ_f 0.2115, ℓ_m 2.055, ℓ_
 σ_n 0.0317) with each variant of ``GPMap`` keyword arguments and prints ROC AUC, F1 and
 Brier on the held-out rays' labels of ``bench_la3dm.py``: with the map's own
 (self-calibrated) PLSC and after ``fit_occupancy`` on labels from the mapped scans.
+A variant's ``"hyperparameters"`` replaces those trained values (the sweep of σ_f and
+the length-scales in BENCHMARKS.md, issue 12 item 7)::
+
+    .venv/bin/python benchmarks/bench_fusion_la3dm.py \
+        '[{"hyperparameters": {"sigma_f": 0.1, "ell_m": 2.0, "ell_s": 2.0, "noise_std": 0.03}}]'
 """
 
 import json
@@ -29,7 +34,8 @@ xyz, labels = heldout_labels(held, 2 * cfg.resolution, seed=cfg.seed)
 cal_xyz, cal_labels = heldout_labels(gp_scans, 2 * cfg.resolution, seed=cfg.seed + 1)
 hp = {"sigma_f": 0.2115, "ell_m": 2.055, "ell_s": 2.148, "noise_std": 0.0317}
 for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
-    m = GPMap(resolution=0.1, block_size=1.0, gap=0.1, hyperparameters=hp, **kw)
+    options = {"hyperparameters": hp, **kw}
+    m = GPMap(resolution=0.1, block_size=1.0, gap=0.1, **options)
     t = time.perf_counter()
     for s in gp_scans:
         m.update(s.points, s.origins)

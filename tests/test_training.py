@@ -215,6 +215,45 @@ def test_multi_start_picks_the_best():
     assert held.hyperparameters["ell_m"] == pytest.approx(bad.ell_m)
 
 
+@pytest.mark.filterwarnings("ignore::gpmap3d.exceptions.ConvergenceWarning")
+def test_heldout_terms_choose_the_start():
+    """With validation GPs the start is chosen by their log marginal likelihood, which
+    equals a naive float64 reference at the fitted values."""
+    truth = dict(sigma_f=0.5, ell_m=0.05, ell_s=0.2, noise_std=0.02)
+    X, y, valid = gp_samples(truth, n_gps=12, n=30, seed=5)
+    Xv, yv, vv = gp_samples(truth, n_gps=4, n=30, seed=6)
+    good = Hyperparameters(**truth)
+    bad = Hyperparameters(sigma_f=0.5, ell_m=0.004, ell_s=0.02, noise_std=0.3)
+    kernel = make_kernel(SPEC)
+    every = ("sigma_f", "ell_m", "ell_s", "noise_std")
+    box = {
+        "gradient": (0.1, 1e3),
+        "ell_m": (1e-3, 1.0),
+        "ell_s": (1e-2, 1.0),
+        "noise_std": (1e-3, 1.0),
+    }
+    fit = maximise_lml(
+        X,
+        y,
+        valid,
+        kernel=kernel,
+        initial=[bad, good],
+        train=every,
+        bounds=box,
+        maxiter=30,
+        validation=(Xv, yv, vv),
+    )
+    held = [s["heldout"] for s in fit.starts]
+    assert held[1] > held[0] and fit.initial == pytest.approx(good.to_dict(), rel=1e-9)
+    naive = sum(log_marginal_likelihood(SPEC, Xv[i], yv[i], fit.hyperparameters) for i in range(4))
+    assert fit.heldout_lml == pytest.approx(naive, rel=1e-7)
+    # Without validation GPs nothing is held out.
+    alone = maximise_lml(
+        X, y, valid, kernel=kernel, initial=[bad, good], train=every, bounds=box, maxiter=12
+    )
+    assert math.isnan(alone.heldout_lml) and all(math.isnan(s["heldout"]) for s in alone.starts)
+
+
 def test_default_starts():
     k = make_kernel(SPEC)
     grid = BlockGrid(0.02, 0.2)
@@ -246,8 +285,13 @@ def test_gpmap_fit_hyperparameters(small_scans):
     lo, hi = fit.bounds["noise_std"]
     assert (lo, hi) == pytest.approx((1e-6, 5e-4))  # gap/1000 .. gap/2 with the 1 mm gap
     assert lo <= fit.hyperparameters["noise_std"] <= hi * (1 + 1e-9)
-    # Starts differ in the noise only: the start's, the scale-aware one's, x0.1 and x10.
+    # Starts differ in the noise only: the start's, the scale-aware one's, x0.1 and x10;
+    # the one continued has the highest log marginal likelihood on the held-out quarter
+    # of the sampled blocks.
     assert len(fit.starts) == 4 and fit.initial in [s["initial"] for s in fit.starts]
+    held = [s["heldout"] for s in fit.starts]
+    assert np.isfinite(held).all() and fit.initial == fit.starts[int(np.argmax(held))]["initial"]
+    assert np.isfinite(fit.heldout_lml)
     # Seeded: the same call gives the same answer.
     again = (
         GPMap(RES, BS, hyperparameters=start)

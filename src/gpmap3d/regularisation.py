@@ -14,12 +14,17 @@ log-space and sets ``sigma_f = G / √(3 κ(ℓ))``; a name that is not trained 
 start's value (G when ``sigma_f`` is not trained, so that σ_f follows the lengths).
 
 The targets (0 at hits, −gap at virtual points) only span the gap, so their likelihood
-prefers fields of small amplitude: trained freely, σ_f went to gap/2 and the length-
-scales to their bounds on the 3DMatch frames (an empty mesh); with G held, the lengths
-went to their lower bound (a cell, or a block) on the sparse demo scans (an empty mesh);
-with G trained the bunny's occupancy AUC fell from 0.993 to 0.985. So
-:mod:`gpmap3d.training` trains the noise only by default and holds the scale-aware
-lengths and G.
+prefers rough, low-amplitude fields: trained freely (bounds start/1000 .. start×1000),
+σ_f went to 0.0095 m and the length-scales to 58.9 m on the 3DMatch frames (an empty
+mesh). Inside the bounds below, training all four stops at G = 1 (the lower bound) on
+every data set tried: with one-block lengths on the 3DMatch frames and the sparse demo
+scans, ℓ_m at its upper bound on the la3dm world, and near them on the bunny (G ≈ 1.3,
+ℓ_m ≈ 1.7 blocks). That gave the most accurate but least complete 3DMatch mesh, a
+better la3dm map (held-out AUC 0.836 against 0.744), an empty demo mesh and a worse
+bunny (occupancy AUC 0.980 against 0.990, mesh 0.56 mm against 0.12 mm); choosing the
+start by held-out likelihood does not change that. So :mod:`gpmap3d.training` trains
+the noise only by default and holds the scale-aware lengths and G; pass ``train`` to
+train the others.
 
 **Bounds** follow the grid: length-scales from one block (shorter ones decorrelate
 neighbouring hits) to the diagonal of an extended block (the largest distance a local

@@ -4,6 +4,9 @@ Each scan's training points are grouped by block (the paper's ``y^i``; or by ext
 block), each group is split into chunks of at most ``max_points_per_gp`` as the map
 does, and the sum of the chunks' log marginal likelihoods over a random, seeded subset
 of blocks, plus a weak log-normal prior, is maximised with L-BFGS-B from several starts.
+With several starts, a quarter of the sampled (scan, block) terms (:data:`HELDOUT_SHARE`)
+is held out: each start runs a few iterations on the rest, and the one whose values give
+the held-out terms the highest log marginal likelihood is run to the end.
 The search space, its scale-aware bounds and the prior are those of
 :mod:`gpmap3d.regularisation`: the prior's rms gradient G is held by default and
 ``sigma_f`` follows the length-scales, because the likelihood of these targets alone
@@ -21,7 +24,6 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 import torch
 
-from . import blocks as _blocks
 from . import localgp
 from ._validation import check_choice, check_int
 from .blocks import CHUNKINGS, BlockGrid
@@ -35,7 +37,7 @@ from .regularisation import (
     gradient_scale,
     hyperparameters_of,
 )
-from .scans import Scan, training_data
+from .trainingdata import prepare_scans, training_gps
 
 __all__ = [
     "HyperparameterFit",
@@ -49,6 +51,10 @@ logger = logging.getLogger(__name__)
 
 #: L-BFGS-B iterations each start gets before the best one is run to the end.
 SCREEN_ITERATIONS = 10
+
+#: Share of the sampled (scan, block) terms :func:`fit_hyperparameters` holds out to
+#: choose between starts by their log marginal likelihood (when there are several).
+HELDOUT_SHARE = 0.25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,13 +82,17 @@ class HyperparameterFit:
     seconds : float
     lml : float
         Summed log marginal likelihood at the fitted values, nats.
+    heldout_lml : float
+        The same over the held-out (scan, block) terms that chose the start (NaN when
+        none were held out).
     gradient : float
         rms gradient magnitude of the fitted prior, G = σ_f √(3κ).
     bounds : dict
         ``{name: (low, high)}`` the search used (names of
         :data:`~gpmap3d.regularisation.SEARCH_NAMES`).
     starts : list of dict
-        Every start: ``{"initial": dict, "objective": float}``, the objective after
+        Every start: ``{"initial": dict, "objective": float, "heldout": float}``, the
+        training objective and the held-out log marginal likelihood after
         :data:`SCREEN_ITERATIONS` iterations (or the whole fit for a single start).
     """
 
@@ -97,75 +107,10 @@ class HyperparameterFit:
     message: str
     seconds: float
     lml: float = float("nan")
+    heldout_lml: float = float("nan")
     gradient: float = float("nan")
     bounds: dict = dataclasses.field(default_factory=dict)
     starts: list = dataclasses.field(default_factory=list)
-
-
-def prepare_scans(scans: Iterable, gap: float) -> list[Scan]:
-    """Validate a sequence of ``(points, origin)`` pairs or :class:`Scan` objects."""
-    out = []
-    for i, s in enumerate(scans):
-        if isinstance(s, Scan):
-            out.append(s)
-            continue
-        try:
-            points, origin = s
-        except (TypeError, ValueError):
-            raise InputError(f"scan {i} must be a (points, origin) pair") from None
-        try:
-            out.append(Scan.from_arrays(points, origin, gap=gap))
-        except InputError as exc:
-            raise InputError(f"scan {i}: {exc}") from None
-    if not out:
-        raise InputError("no scans given")
-    return out
-
-
-def _training_gps(
-    scans: Sequence[Scan],
-    grid: BlockGrid,
-    gap: float,
-    cap: int | None,
-    max_blocks: int,
-    neighbourhood: str,
-    chunking: str,
-    rng: np.random.Generator,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Padded inputs (G, n, 3) relative to their block, targets (G, n), mask, block count."""
-    xs, ys, blocks_of_gp = [], [], []
-    n_terms = 0
-    for scan in scans:
-        X, y = training_data(scan, gap)
-        cells = grid.cells_of(X)
-        pb = grid.blocks_of_cells(cells)
-        if neighbourhood == "block":
-            codes, members = _blocks.encode(pb), np.arange(len(X))
-        else:
-            codes, members = _blocks.extended_members(pb)
-        # Chunked as the map chunks (random or spatially compact split).
-        point_cells = cells if chunking == "compact" else None
-        chunks = _blocks.make_chunks(codes, members, cap, rng, point_cells=point_cells)
-        origins = grid.block_origins(_blocks.decode(chunks.block_codes))
-        for c in range(chunks.n_chunks):
-            idx = chunks.members[c, : chunks.sizes[c]]
-            b = chunks.chunk_block[c]
-            xs.append(X[idx] - origins[b])
-            ys.append(y[idx])
-            blocks_of_gp.append(n_terms + b)
-        n_terms += chunks.n_blocks
-    # A random subset of (scan, block) terms, with all their chunks.
-    chosen = rng.permutation(n_terms)[:max_blocks]
-    keep = np.isin(np.asarray(blocks_of_gp), chosen)
-    xs = [x for x, k in zip(xs, keep, strict=True) if k]
-    ys = [v for v, k in zip(ys, keep, strict=True) if k]
-    n = max(len(v) for v in ys)
-    Xp = np.zeros((len(xs), n, 3))
-    yp = np.zeros((len(xs), n))
-    valid = np.zeros((len(xs), n), dtype=bool)
-    for i, (x, v) in enumerate(zip(xs, ys, strict=True)):
-        Xp[i, : len(v)], yp[i, : len(v)], valid[i, : len(v)] = x, v, True
-    return Xp, yp, valid, len(chosen)
 
 
 def default_starts(
@@ -252,7 +197,9 @@ def fit_hyperparameters(
         start×1000 unless given.
     starts : "auto" or sequence of Hyperparameters / dict
         "auto": :func:`default_starts`. Each start runs :data:`SCREEN_ITERATIONS`
-        L-BFGS iterations; the best (by the penalised objective) runs to ``maxiter``.
+        L-BFGS iterations on the training terms; the best by the log marginal likelihood
+        of the held-out terms (:data:`HELDOUT_SHARE` of them; by the penalised training
+        objective when too few blocks to hold any out) runs to ``maxiter``.
     maxiter : int
         L-BFGS-B iterations of the chosen start.
     seed : int
@@ -282,13 +229,23 @@ def fit_hyperparameters(
             starts = [initial, *starts]
     scans = prepare_scans(scans, gap)
     rng = np.random.default_rng(seed)
-    Xp, yp, valid, n_blocks = _training_gps(
+    Xp, yp, valid, terms = training_gps(
         scans, grid, gap, max_points_per_gp, max_blocks, neighbourhood, chunking, rng
     )
+    n_blocks = int(terms.max()) + 1
+    # Terms are numbered in a random order: the last share of them is held out to
+    # choose between the starts (when there are several and enough terms).
+    n_held = round(HELDOUT_SHARE * n_blocks) if len(starts) > 1 else 0
+    held = terms >= n_blocks - n_held
+    validation = None
+    if 0 < n_held < n_blocks:
+        validation = (Xp[held], yp[held], valid[held])
+        Xp, yp, valid = Xp[~held], yp[~held], valid[~held]
     fit = maximise_lml(
         Xp,
         yp,
         valid,
+        validation=validation,
         kernel=kernel,
         initial=starts,
         train=train,
@@ -325,6 +282,7 @@ def maximise_lml(
     bounds: dict | None = None,
     prior: TrainingPrior | None = None,
     maxiter: int = 100,
+    validation: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     device: str | torch.device = "cpu",
     dtype: torch.dtype = torch.float64,
 ) -> HyperparameterFit:
@@ -350,6 +308,10 @@ def maximise_lml(
     prior : TrainingPrior, optional
         Adds its log density to the objective (its bounds are not used here: pass them
         as ``bounds``).
+    validation : (X, y, valid) arrays, optional
+        Held-out GPs, shaped as ``X``, ``y``, ``valid``: with several starts, the start
+        whose screened values give them the highest summed log marginal likelihood is
+        continued (instead of the one with the best training objective).
 
     Returns
     -------
@@ -418,12 +380,23 @@ def maximise_lml(
         )
         return res, {**point, **res.params}
 
+    def heldout(point: dict[str, float]) -> float:
+        """Summed log marginal likelihood of the validation GPs at ``point``."""
+        if validation is None:
+            return float("nan")
+        Xv, yv, mv = (torch.as_tensor(a, device=device) for a in validation)
+        with torch.no_grad():
+            theta = hyperparameters_of(kernel, tensors(point))
+            gps = localgp.fit(Xv.to(dtype), yv.to(dtype), mv, kernel, theta)
+            return float(localgp.log_marginal_likelihood(gps).sum())
+
     if len(points) > 1:
         with warnings.catch_warnings():  # screening runs stop early on purpose
             warnings.simplefilter("ignore", ConvergenceWarning)
             screened = [run(p, SCREEN_ITERATIONS) for p in points]
         objectives = [-r.history[-1] * n_points for r, _ in screened]
-        best = int(np.argmax(objectives))
+        scores = [heldout(reached) for _, reached in screened]
+        best = int(np.argmax(objectives if validation is None else scores))
         screen, reached = screened[best]
         res, reached = run(reached, max(maxiter - SCREEN_ITERATIONS, 1))
         history = [-v * n_points for v in screen.history]
@@ -433,9 +406,10 @@ def maximise_lml(
         res, reached = run(points[0], maxiter)
         history = [-v * n_points for v in res.history]
         objectives = [history[-1]]
+        scores = [heldout(reached)]
     records = [
-        {"initial": _hyperparameters(kernel, tensors(p)).to_dict(), "objective": o}
-        for p, o in zip(points, objectives, strict=True)
+        {"initial": _hyperparameters(kernel, tensors(p)).to_dict(), "objective": o, "heldout": h}
+        for p, o, h in zip(points, objectives, scores, strict=True)
     ]
     search = tensors(reached)
     fitted = _hyperparameters(kernel, search)
@@ -454,6 +428,7 @@ def maximise_lml(
         message=res.message,
         seconds=time.perf_counter() - t0,
         lml=lml,
+        heldout_lml=heldout(reached),
         gradient=gradient_scale(kernel, fitted.to_dict()),
         bounds=box,
         starts=records,

@@ -11,7 +11,8 @@ points only, normals estimated); Open3D's Poisson (``baselines.poisson_mesh``, d
 its normals oriented by the true face normals, its best case) on the same points.
 Accuracy (GPIS / Poisson vertices → true mesh) and completeness (true mesh → them), mean
 and median, as % of the true mesh's bounding-box diagonal (``evaluation.surface_scores``),
-and seconds. Objects marked ``tune`` were used while choosing the defaults; the others
+and seconds (GPIS: wall and CPU seconds of fit plus mesh; CPU time is what a shared
+machine does not inflate). Objects marked ``tune`` were used while choosing the defaults; the others
 (``held-out``) were not looked at until the end.
 
 ``--views`` adds the partial-view study: a single depth view (64×64 rays) of each object,
@@ -75,12 +76,12 @@ def scores(V, F, mesh) -> dict:
 
 def run_object(name: str, path: Path, args) -> dict:
     mesh, pts, normals = load(path, args.points, args.noise, args.seed)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     g = GPIS(seed=args.seed).fit(pts)
     m = g.mesh()
-    gpis_s = time.perf_counter() - t0
+    gpis_s, gpis_cpu = time.perf_counter() - t0, time.process_time() - c0
     row = {"object": name, "split": "tune" if name in TUNE else "held-out"}
-    row["gpis"] = {**scores(m.vertices, m.faces, mesh), "seconds": gpis_s}
+    row["gpis"] = {**scores(m.vertices, m.faces, mesh), "seconds": gpis_s, "cpu_seconds": gpis_cpu}
     row["gpis"]["vertex_std_median_mm"] = float(np.sqrt(np.median(m.vertex_variance)) * 1e3)
     try:
         from gpmap3d.baselines.poisson import poisson_mesh
@@ -141,9 +142,10 @@ def main(argv=None) -> int:
     rows, views = [], []
     print(
         "| object | split | GPIS acc mean / median (%) | GPIS comp mean / median (%) | GPIS s "
-        "| Poisson acc mean / median (%) | Poisson comp mean / median (%) | Poisson s |"
+        "| GPIS CPU s | Poisson acc mean / median (%) | Poisson comp mean / median (%) "
+        "| Poisson s |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, path in objects(Path(args.data), names):
         say(f"{name} ...")
         r = run_object(name, path, args)
@@ -152,7 +154,8 @@ def main(argv=None) -> int:
 
         print(
             f"| {name} | {r['split']} | {cell(g, 'accuracy')} | {cell(g, 'completeness')} | "
-            f"{g['seconds']:.1f} | {cell(p, 'accuracy')} | {cell(p, 'completeness')} | "
+            f"{g['seconds']:.1f} | {g['cpu_seconds']:.1f} | {cell(p, 'accuracy')} | "
+            f"{cell(p, 'completeness')} | "
             f"{p.get('seconds', float('nan')):.1f} |",
             flush=True,
         )

@@ -380,12 +380,19 @@ def test_hyperparameters_are_reported_in_input_units():
 def test_mesh_variance_threshold_and_level():
     pts, _ = sphere_points(400, seed=5)
     g = GPIS(num_inducing=60, seed=0).fit(pts)
-    assert g.surface_variance() == pytest.approx(
-        config.settings.surface_variance_ratio * g.hyperparameters_["sigma_f"] ** 2
+    # min(ratio × prior, (1.5 default cells)²), by hand from the fitted object.
+    longest = float((pts.max(axis=0) - pts.min(axis=0)).max())
+    want = min(
+        config.settings.surface_variance_ratio * g.hyperparameters_["sigma_f"] ** 2,
+        (1.5 * longest / 64.0) ** 2,
     )
+    assert g.surface_variance() == pytest.approx(want)
     full = g.mesh(variance_threshold=None)
-    auto = g.mesh()  # the default, as GPMap.mesh
-    explicit = g.mesh(variance_threshold=g.surface_variance())
+    auto = g.mesh()  # the default
+    # "auto": that, or 3 × the vertices' median std if larger, at most 0.1 × the prior.
+    cap = config.settings.surface_variance_ratio * g.hyperparameters_["sigma_f"] ** 2
+    by_hand = min(cap, max(want, 9.0 * float(np.median(full.vertex_variance))))
+    explicit = g.mesh(variance_threshold=by_hand)
     np.testing.assert_array_equal(auto.faces, explicit.faces)
     assert 0 < len(auto.faces) <= len(full.faces)
     cut = np.quantile(full.vertex_variance, 0.5)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from scipy.spatial import cKDTree
 
 from gpmap3d import evaluation as ev
 from gpmap3d.gpis import GPIS
@@ -97,6 +99,8 @@ def test_coarse_to_fine_mesh_equals_the_full_grid():
     d = rng.normal(size=(800, 3))
     pts = d / np.linalg.norm(d, axis=1, keepdims=True) * [1.0, 0.6, 0.4]
     g = GPIS(num_inducing=150, seed=0).fit(pts)
+    lattice32 = g._lattice_state
+    g._lattice_state = g._state  # the subdivision alone: float64 means, as the full grid
     fast = g.mesh(variance_threshold=None)
     grid = g.grid(variance="surface")
     full = marching_cubes_cells(grid.resolution, grid.ijk, grid.mean, level=0.0)
@@ -106,6 +110,31 @@ def test_coarse_to_fine_mesh_equals_the_full_grid():
     )
     # The per-vertex variance is the posterior variance there, not an interpolation.
     np.testing.assert_allclose(fast.vertex_variance, g.predict(fast.vertices).var, rtol=1e-12)
+    # The default: float32 means on the lattice move the vertices by a small part of a cell.
+    g._lattice_state = lattice32
+    assert lattice32.Z.dtype == torch.float32
+    m32 = g.mesh(variance_threshold=None)
+    move = cKDTree(full.vertices).query(m32.vertices)[0] / grid.resolution
+    assert abs(len(m32.vertices) - len(full.vertices)) <= 5
+    assert np.quantile(move, 0.99) < 0.02 and move.max() < 0.5
+    np.testing.assert_allclose(m32.vertex_variance, g.predict(m32.vertices).var, rtol=1e-12)
+
+
+def test_lattice_means_in_float32_match_float64():
+    """The float32 lattice state's mean against the float64 posterior, off and on the data."""
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(1500, 3))
+    pts = d / np.linalg.norm(d, axis=1, keepdims=True) * [1.0, 0.6, 0.4]
+    pts += 0.01 * rng.normal(size=pts.shape)
+    g = GPIS(seed=0).fit(pts)
+    q = np.concatenate([pts, rng.uniform(-1.2, 1.2, (3000, 3))])
+    ref = g.predict(q).mean
+    fast = g._mean(q)
+    assert np.abs(fast - ref).max() < 1e-3 * g.normalisation_.scale
+    assert np.abs(fast - ref).max() > 0  # it is the float32 path, not the float64 one
+    # An exact GP (no SGPR state) keeps its own dtype.
+    e = GPIS(model="exact", seed=0).fit(pts[::5])
+    assert e._lattice_state is e._state
 
 
 def test_cast_rays_hit_a_sphere_where_geometry_says():
@@ -158,3 +187,42 @@ def test_real_scanned_box_as_accurate_as_poisson_reference():
     assert s.accuracy_median < 0.003 * diag and s.completeness_median < 0.003 * diag
     assert s.accuracy < 0.004 * diag  # no ghost sheets or bumps
     assert np.all(m.vertex_variance > 0)
+
+
+@pytest.mark.skipif(not (DATA / "scanned_objects").is_dir(), reason="../shared/data absent")
+def test_real_can_has_no_sheets():
+    """The soup can (a tuning object), 3,000 samples, 1 mm noise: no sheets far from the
+    data (mean accuracy 0.80% of the diagonal before issue 16's second round, 0.89% with
+    every face; now 0.42% with the 62-view normals, with or without the variance bound),
+    and the default mesh ends where the posterior std exceeds 1.5 default cells."""
+    mesh = trimesh.load(DATA / "scanned_objects" / "can__alphabet_soup.ply", process=True)
+    pts, _ = trimesh.sample.sample_surface(mesh, 3000, seed=0)
+    pts = pts + 0.001 * np.random.default_rng(1).normal(size=pts.shape)
+    g = GPIS(seed=0).fit(pts)
+    m, full = g.mesh(), g.mesh(variance_threshold=None)
+    diag = float(np.linalg.norm(mesh.extents))
+    a = ev.surface_scores(m.vertices, m.faces, mesh.vertices, mesh.faces, n_samples=20000)
+    b = ev.surface_scores(full.vertices, full.faces, mesh.vertices, mesh.faces, n_samples=20000)
+    assert a.accuracy < 0.0045 * diag and b.accuracy < 0.0045 * diag
+    assert a.completeness < 1.05 * b.completeness  # nothing of the true surface is lost
+    assert np.sqrt(m.vertex_variance.max()) <= 1.5 * g.default_resolution() * (1 + 1e-9)
+
+
+def test_visibility_normals_on_a_thin_wall():
+    """A 5 mm wall (6 cm tall tube), 0.5 mm noise: with the defaults (62 views, γ = 2)
+    fewer than 8% of the estimated normals face away from the true ones; the previous
+    setting (26 views, γ = 1) got 11%."""
+    from gpmap3d.gpis.normals import estimate_normals
+    from gpmap3d.gpis.preprocess import Normalisation
+
+    mesh = tube(0.045, 0.05, 0.06)
+    pts, face = trimesh.sample.sample_surface(mesh, 3000, seed=0)
+    pts = pts + 0.0005 * np.random.default_rng(2).normal(size=pts.shape)
+    u = Normalisation.of(pts).forward(pts)
+    true = mesh.face_normals[face]
+
+    def wrong(n):
+        return float(np.mean(np.einsum("ij,ij->i", n, true) < 0))
+
+    new, old = wrong(estimate_normals(u)), wrong(estimate_normals(u, n_views=26, gamma=1.0))
+    assert new < 0.08 and new < 0.7 * old

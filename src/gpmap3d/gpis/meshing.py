@@ -7,16 +7,14 @@ a thin shell, so:
 
 1. evaluate the mean on a lattice ``stride`` times coarser (every ``stride``-th cell);
 2. keep the coarse nodes that have a 26-neighbour across the level, or whose value is
-   within ``band`` of it (the implicit function is about a signed distance near the
-   data, slope ≈ 1, so a crossing inside a coarse block leaves ``|f| ≤ √3 · stride ·
-   resolution`` at its nodes; ``band`` is twice that, and the kept set is dilated by one
-   node so that crossings between two coarse nodes are covered from both sides);
+   within ``slope`` × half the block's diagonal of it (a crossing inside a block whose
+   corners do not change sign is a fold thinner than the block, and leaves a small
+   ``|f|`` at the nearest corner);
 3. repeat on the kept blocks, halved, down to single cells;
 4. the variance is then computed at the mesh's vertices only (:meth:`GPIS.mesh`).
 
-A level-set feature thinner than a coarse block whose value stays beyond ``band`` could
-be missed; with the default stride 4 that means a wall thinner than 4 cells whose
-implicit function peaks above 14 cells: impossible for a field whose slope is near 1.
+A level-set feature thinner than a block whose corner values all stay beyond that margin
+could be missed (a bump or a wall thinner than the block with a steep field).
 The test suite compares this against the full grid (same mesh).
 """
 
@@ -29,7 +27,13 @@ import numpy as np
 from ..types import Mesh
 from .grid import lattice_bounds
 
-__all__ = ["SurfaceCells", "keep_faces", "supported_components", "surface_cells"]
+__all__ = [
+    "SurfaceCells",
+    "keep_faces",
+    "relative_threshold",
+    "supported_components",
+    "surface_cells",
+]
 
 
 class SurfaceCells:
@@ -61,7 +65,7 @@ def surface_cells(
     *,
     level: float = 0.0,
     stride: int = 8,
-    slope: float = 1.2,
+    slope: float = 0.6,
 ) -> SurfaceCells:
     """The cells marching cubes needs, found by subdividing the blocks that may hold the level.
 
@@ -81,7 +85,10 @@ def surface_cells(
     slope : float
         Largest |gradient| of the mean assumed near the level: a block is subdivided when
         its corners change sign, or one of them is within ``slope`` × half its diagonal of
-        the level.
+        the level. 0.6 (not the signed distance's 1): on the six tuning objects of
+        ``benchmarks/bench_gpis_real.py`` the meshes were identical (vertices and faces)
+        to those of 1.2, with 20-35% fewer mean evaluations; 0.4 was identical too, and
+        0 (sign changes only) lost vertices on the butter box.
     """
     a, _, shape = lattice_bounds(points, resolution, padding)
     nb = -(-(np.array(shape) - 1) // stride)  # blocks per axis, covering the box
@@ -115,6 +122,20 @@ def surface_cells(
     need[node[:, 0], node[:, 1], node[:, 2]] = True
     crossing = need[done[:, 0], done[:, 1], done[:, 2]]
     return SurfaceCells(a + done, mean, crossing, resolution, int(np.prod(shape)))
+
+
+def relative_threshold(var: np.ndarray, base: float, cap: float, *, ratio: float = 3.0) -> float:
+    """``min(cap, max(base, (ratio × median std)²))`` for vertex variances ``var`` (V,).
+
+    The default mesh threshold of a GPIS: ``base`` (an absolute std in cells) removes
+    the uncertain sheets far from the data when the surface itself is well known, and
+    the relative part keeps a coarse model's surface (on a noisy unit sphere with 300
+    inducing inputs the vertices' median std is 1.2 default cells, and the absolute
+    bound alone cut 23% of them).
+    """
+    if len(var) == 0:
+        return base
+    return float(min(cap, max(base, ratio * ratio * float(np.median(var)))))
 
 
 def keep_faces(vertices: np.ndarray, faces: np.ndarray, var: np.ndarray, threshold) -> Mesh:

@@ -33,8 +33,10 @@ from .._validation import (
 from ..config import settings
 from ..exceptions import InputError, NotFittedError
 from ..kernels import Kernel
+from ..nbv import TouchPlanning
 from ..surface import marching_cubes_cells
 from ..types import Mesh, Prediction
+from ..viewer.mixin import ViewerMixin
 from .fitting import (
     DEFAULT_BOUNDS,
     KERNELS,
@@ -48,9 +50,9 @@ from .fitting import (
 )
 from .grid import GridPrediction, cell_lattice, near_level
 from .inducing import inducing_spacing, initial_inducing
-from .meshing import keep_faces, supported_components, surface_cells
+from .meshing import keep_faces, relative_threshold, supported_components, surface_cells
 from .normals import estimate_noise
-from .posterior import predict_normalised
+from .posterior import lattice_state, predict_normalised
 from .preprocess import (
     ObjectInput,
     check_object,
@@ -59,13 +61,16 @@ from .preprocess import (
     training_set,
 )
 
-__all__ = ["AUTO_INDUCING", "DEFAULT_BOUNDS", "GPIS", "GridPrediction"]
+__all__ = ["AUTO_INDUCING", "DEFAULT_BOUNDS", "GPIS", "SURFACE_STD_CELLS", "GridPrediction"]
 
 #: The default number of inducing inputs (at most a third of the points).
 AUTO_INDUCING = 1000
 
+#: The mesh ends where the posterior std exceeds this many default cells.
+SURFACE_STD_CELLS = 1.5
 
-class GPIS:
+
+class GPIS(ViewerMixin, TouchPlanning):
     """Gaussian-process implicit surface of one object, exact or sparse (SGPR).
 
     The implicit function is positive inside, zero on the surface and negative outside.
@@ -298,6 +303,7 @@ class GPIS:
             )
         # 5. The posterior at the final parameters: one factorisation.
         evidence, self._state = objective.posterior(params)
+        self._lattice_state = lattice_state(self._state)  # the mesh's means (float32)
         if not self.train:
             self.history_, self.converged_ = [evidence], True
         # 6. The learned state, in input units where it is a length.
@@ -348,8 +354,19 @@ class GPIS:
         return self.hyperparameters_["sigma_f"] ** 2
 
     def surface_variance(self) -> float:
-        """Default variance threshold of :meth:`mesh`: ``surface_variance_ratio`` × prior."""
-        return settings.surface_variance_ratio * self.prior_variance
+        """Default variance threshold of :meth:`mesh`, input units².
+
+        ``min(surface_variance_ratio × prior, (SURFACE_STD_CELLS × default cell)²)``: the
+        mesh ends where the surface's position is uncertain by more than 1.5 cells of the
+        default lattice (:meth:`default_resolution`, 1/64 of the longest side). Measured
+        on the six tuning objects of ``benchmarks/bench_gpis_real.py``: spurious sheets
+        far from the data (soup can, milk carton) have a standard deviation of 3-6% of the
+        diagonal against < 0.8% for 99% of the vertices on the surface; this bound took
+        the can's mean accuracy from 0.89% to 0.53% and the milk's from 0.47% to 0.37% of
+        the diagonal, changed no completeness, and left the other four alone.
+        """
+        std = SURFACE_STD_CELLS * self.default_resolution()
+        return min(settings.surface_variance_ratio * self.prior_variance, std * std)
 
     def default_resolution(self) -> float:
         """1/64 of the longest side of the object's bounding box."""
@@ -422,8 +439,11 @@ class GPIS:
             Grid cell, input units; None: :meth:`default_resolution`.
         variance_threshold : float, "auto" or None
             Cells with a larger variance (input units²) are left out (the mesh ends
-            there). "auto" (default, as :meth:`gpmap3d.GPMap.mesh`) uses
-            :meth:`surface_variance`; None keeps every cell.
+            there). "auto" (default) uses :meth:`surface_variance` (1.5 default cells
+            of std), raised to 3 × the median std of the mesh's vertices when that is
+            larger (a coarse model, e.g. few inducing inputs, whose whole surface is
+            that uncertain), at most ``surface_variance_ratio`` × the prior; None keeps
+            every cell.
         level : float
             Iso-value, input units.
 
@@ -433,6 +453,7 @@ class GPIS:
             ``vertices (V, 3)``, ``faces (F, 3)``, ``vertex_variance (V,)``.
         """
         self._check_fitted()
+        auto = isinstance(variance_threshold, str) and variance_threshold == "auto"
         variance_threshold = check_variance_threshold(variance_threshold, self.surface_variance())
         res = self.default_resolution() if resolution is None else resolution
         res = check_positive(res, "resolution")
@@ -442,6 +463,9 @@ class GPIS:
         # The variance at each vertex, predicted there (not interpolated from cells); faces
         # with a vertex above the threshold are left out (the mesh ends there).
         var = self.predict(mesh.vertices).var if len(mesh.vertices) else np.zeros(0)
+        if auto:  # never below 3 × the median std of the vertices (a model with few Z)
+            cap = settings.surface_variance_ratio * self.prior_variance
+            variance_threshold = relative_threshold(var, variance_threshold, cap)
         mesh = keep_faces(mesh.vertices, mesh.faces, var, variance_threshold)
         # Ghost sheets where the mean returns to the prior (0) far from every point.
         return supported_components(mesh, pts, 3.0 * res + 3.0 * self._noise_input_units())
@@ -451,6 +475,11 @@ class GPIS:
         return float(max(self.hyperparameters_["noise_std"].values()))
 
     def _mean(self, xyz: np.ndarray) -> np.ndarray:
-        """Posterior mean only (input units) at points (M, 3)."""
+        """Posterior mean only (input units) at points (M, 3), for the mesh's lattice.
+
+        Float32 for SGPR with a stationary kernel (:func:`~gpmap3d.gpis.posterior.lattice_state`).
+        """
         u = self.normalisation_.forward(xyz)
-        return predict_normalised(self._state, u, variance=False)[0] * self.normalisation_.scale
+        state = getattr(self, "_lattice_state", self._state)
+        m = predict_normalised(state, u, variance=False, chunk=16_384)[0]
+        return m * self.normalisation_.scale

@@ -21,7 +21,22 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["estimate_noise", "estimate_normals", "fibonacci_directions", "visible_points"]
+__all__ = [
+    "NORMAL_GAMMA",
+    "NORMAL_VIEWS",
+    "estimate_noise",
+    "estimate_normals",
+    "fibonacci_directions",
+    "visible_points",
+]
+
+#: Viewpoints and hidden-point-removal exponent of the visibility orientation. Measured
+#: on the four tuning objects with thin walls or lids (``benchmarks/bench_gpis_real.py``,
+#: 3,000 points, 1 mm noise), normals facing away from the true face normal with 26
+#: views and γ = 1 / 62 views and γ = 2: red bowl 11.8% / 6.3%, ramekin 17.6% / 9.5%,
+#: soup can 6.0% / 4.2%, milk carton 5.2% / 3.3%; γ = 3 broke (29-41%), γ = 0.5 too.
+NORMAL_VIEWS = 62
+NORMAL_GAMMA = 2.0
 
 
 def fibonacci_directions(n: int) -> np.ndarray:
@@ -60,14 +75,16 @@ def _pca_normals(pts: np.ndarray, nbr: np.ndarray) -> np.ndarray:
     return vt[:, -1, :]
 
 
-def _visibility_votes(pts: np.ndarray, normals: np.ndarray, n_views: int) -> np.ndarray:
+def _visibility_votes(
+    pts: np.ndarray, normals: np.ndarray, n_views: int, gamma: float = 1.0
+) -> np.ndarray:
     """Votes (N,): views that see a point from the side of its normal, minus the others."""
     centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
     radius = float(np.linalg.norm(pts - centre, axis=1).max())
     votes = np.zeros(len(pts))
     for d in fibonacci_directions(n_views):
         eye = centre + 3.0 * radius * d
-        seen = visible_points(pts, eye)
+        seen = visible_points(pts, eye, gamma)
         facing = np.einsum("ij,ij->i", normals[seen], eye - pts[seen])
         votes[seen] += np.sign(facing)
     return votes
@@ -112,7 +129,9 @@ def _tree_orientation(pts, normals, nbr, fixed) -> np.ndarray:
     return normals
 
 
-def estimate_normals(points: np.ndarray, k: int = 16, *, n_views: int = 26) -> np.ndarray:
+def estimate_normals(
+    points: np.ndarray, k: int = 16, *, n_views: int = NORMAL_VIEWS, gamma: float = NORMAL_GAMMA
+) -> np.ndarray:
     """Unit normals (N, 3) of a cloud, oriented outwards.
 
     Each normal is the smallest principal direction of the point's ``k`` nearest
@@ -128,7 +147,7 @@ def estimate_normals(points: np.ndarray, k: int = 16, *, n_views: int = 26) -> n
     _, nbr = cKDTree(pts).query(pts, k=k + 1)
     normals = _pca_normals(pts, nbr)
     if n_views > 0:
-        votes = _visibility_votes(pts, normals, n_views)
+        votes = _visibility_votes(pts, normals, n_views, gamma)
         sign = np.where(np.abs(votes) >= 2, np.sign(votes), 0.0)
     else:
         sign = np.zeros(len(pts))

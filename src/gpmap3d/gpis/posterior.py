@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -9,7 +11,7 @@ from .. import localgp
 from ..localgp import LocalGPs
 from .sgpr import SGPRState, sgpr_predict
 
-__all__ = ["predict_normalised"]
+__all__ = ["lattice_state", "predict_normalised"]
 
 
 def predict_normalised(
@@ -35,3 +37,31 @@ def predict_normalised(
             if variance:
                 vars_.append(v.cpu().numpy().astype(np.float64))
     return np.concatenate(means), (np.concatenate(vars_) if variance else None)
+
+
+def lattice_state(state: SGPRState | LocalGPs) -> SGPRState | LocalGPs:
+    """The state that evaluates the mesh lattice's **means**: SGPR in float32, else ``state``.
+
+    The mean ``K*m w`` costs one kernel value per inducing input and query, and the mesh's
+    lattice evaluations were most of a fit plus mesh (3,000 points, 1,000 inducing
+    inputs: 4.8 of 10.7 CPU-seconds). In float32 they take half the time. Measured on the
+    butter box (``tests/test_gpis_real.py`` checks it on a synthetic object): the mean
+    differs from float64 by at most 4e-4 (median 3e-5) of the object radius, 1.5% of a
+    default mesh cell, and the vertices move by less than 2% of a cell. Only the mean
+    is evaluated this way; variances (of the vertices and of :meth:`GPIS.predict`) stay
+    in the fitted dtype, where their cancellation needs it.
+    """
+    from ..kernels import Matern32, Matern52, SquaredExponential
+
+    stationary = isinstance(state, SGPRState) and isinstance(
+        state.kernel, (Matern32, Matern52, SquaredExponential)
+    )
+    if not stationary or state.Z.dtype != torch.float64:
+        return state
+    f32 = torch.float32
+    return dataclasses.replace(
+        state,
+        Z=state.Z.to(f32),
+        w=state.w.to(f32),
+        theta={k: (v.to(f32) if torch.is_tensor(v) else v) for k, v in state.theta.items()},
+    )

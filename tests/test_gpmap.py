@@ -28,6 +28,15 @@ DEVICES = pytest.mark.parametrize(
 )
 
 
+def exact_map(res=RES, bs=BS, **kw) -> GPMap:
+    """A map for the exact-reference tests: float64, no chunking, the paper's BCM (and
+    the module's hyperparameters and gap); ``kw`` overrides or adds to these."""
+    options = dict(
+        dtype="float64", hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm"
+    )
+    return GPMap(res, bs, **{**options, **kw})
+
+
 def cells_of_block(m, key):
     """(mean, var) of every cell of block ``key`` via query at the cell centres."""
     xyz = cell_centres(key, m.block_size, m.resolution)
@@ -54,16 +63,7 @@ def assert_close(got, want, rtol=1e-8):
 @DEVICES
 def test_one_scan_equals_exact_gp_per_block(small_scans, device):
     points, origin = small_scans[0]
-    m = GPMap(
-        RES,
-        BS,
-        dtype="float64",
-        hyperparameters=HP,
-        max_points_per_gp=None,
-        gap=GAP,
-        device=device,
-        fusion="bcm",
-    )
+    m = exact_map(device=device)
     stats = m.update(points, origin).last_update_
     assert stats.n_chunks == stats.n_blocks == m.n_blocks and stats.jitter == 0
     for key in some_keys(m):
@@ -77,16 +77,7 @@ def test_one_scan_equals_exact_gp_per_block(small_scans, device):
 @DEVICES
 def test_two_scans_equal_closed_form_cell_bcm(small_scans, device):
     (p1, o1), (p2, o2) = small_scans[:2]
-    m = GPMap(
-        RES,
-        BS,
-        dtype="float64",
-        hyperparameters=HP,
-        max_points_per_gp=None,
-        gap=GAP,
-        device=device,
-        fusion="bcm",
-    )
+    m = exact_map(device=device)
     m.update(p1, o1)
     m.update(p2, o2)
     lam0 = 1 / HP["sigma_f"] ** 2
@@ -110,16 +101,7 @@ def test_block_update_equals_closed_form_information_fusion(small_scans, device)
     res, bs = 0.005, 0.015
     hp = dict(sigma_f=0.1, ell_m=0.02, ell_s=0.05, noise_std=2e-3)
     (p1, o1), (p2, o2) = small_scans[:2]
-    m = GPMap(
-        res,
-        bs,
-        dtype="float64",
-        hyperparameters=hp,
-        max_points_per_gp=None,
-        gap=GAP,
-        update="block",
-        device=device,
-    )
+    m = exact_map(res, bs, hyperparameters=hp, update="block", device=device)
     m.update(p1, o1)
     m.update(p2, o2)
     from .reference import kernel_matrix
@@ -148,18 +130,7 @@ def test_chunked_blocks_equal_bcm_of_chunk_gps(small_scans, device):
     """With a cap, each block fuses its random chunks as separate experts (same seeded split)."""
     points, origin = small_scans[0]
     cap = 40
-    m = GPMap(
-        RES,
-        BS,
-        dtype="float64",
-        hyperparameters=HP,
-        max_points_per_gp=cap,
-        gap=GAP,
-        seed=7,
-        device=device,
-        fusion="bcm",
-        chunking="random",
-    )
+    m = exact_map(max_points_per_gp=cap, seed=7, device=device, chunking="random")
     stats = m.update(points, origin).last_update_
     assert stats.n_chunks > stats.n_blocks and stats.max_chunk <= cap
     # Reproduce the map's split with the same seeded generator.
@@ -189,9 +160,7 @@ def test_single_block_with_all_data_equals_batch_gp():
     d = rng.normal(size=(150, 3))
     pts = centre + 0.9 * BS * d / np.linalg.norm(d, axis=1, keepdims=True)  # a sphere of r=1.8 cm
     origin = centre + np.array([0.5, 0.0, 0.0])
-    m = GPMap(
-        RES, BS, dtype="float64", hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm"
-    )
+    m = exact_map()
     m.update(pts, origin)
     X, y = training_points(pts, origin, GAP)
     assert len(extended_block_points(X, key, BS, RES)) == len(X)
@@ -206,21 +175,10 @@ def test_single_block_with_all_data_equals_batch_gp():
     max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 def test_cell_fusion_does_not_depend_on_scan_order(small_scans, order, seed):
-    ref = GPMap(
-        RES, BS, dtype="float64", hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm"
-    )
+    ref = exact_map()
     for p, o in small_scans:
         ref.update(p, o)
-    m = GPMap(
-        RES,
-        BS,
-        dtype="float64",
-        hyperparameters=HP,
-        max_points_per_gp=None,
-        gap=GAP,
-        seed=seed,
-        fusion="bcm",
-    )
+    m = exact_map(seed=seed)
     for i in order:
         m.update(*small_scans[i])
     xyz = np.random.default_rng(seed).uniform(-0.1, 0.1, (2000, 3))
@@ -321,18 +279,8 @@ def test_fit_occupancy_improves_likelihood(mapped, scene):
 
 def test_block_mode_single_chunk_equals_cell_mode(small_scans):
     p, o = small_scans[0]
-    a = GPMap(
-        RES, BS, dtype="float64", hyperparameters=HP, max_points_per_gp=None, gap=GAP, fusion="bcm"
-    )
-    b = GPMap(
-        RES,
-        BS,
-        dtype="float64",
-        hyperparameters=HP,
-        max_points_per_gp=None,
-        gap=GAP,
-        update="block",
-    )
+    a = exact_map()
+    b = exact_map(update="block")
     a.update(p, o)
     b.update(p, o)
     ca, cb = a.cells(), b.cells()
@@ -385,16 +333,7 @@ def test_thinplate_with_long_radius_maps(small_scans):
     each block equals the exact GP with k = σ_f² (2r³ − 3Rr² + R³) / R³."""
     hp = {**HP, "ell_s": 0.11}
     points, origin = small_scans[0]
-    m = GPMap(
-        RES,
-        BS,
-        dtype="float64",
-        kernel="thinplate",
-        hyperparameters=hp,
-        max_points_per_gp=None,
-        gap=GAP,
-        fusion="bcm",
-    )
+    m = exact_map(kernel="thinplate", hyperparameters=hp)
     m.update(points, origin)
     X, y = training_points(points, origin, GAP)
     for key in some_keys(m, 4):

@@ -181,19 +181,23 @@ def test_bounds_are_respected():
     assert fit.bounds == box
 
 
-def test_multi_start_picks_the_best():
-    truth = dict(sigma_f=0.5, ell_m=0.05, ell_s=0.2, noise_std=0.02)
-    X, y, valid = gp_samples(truth, n_gps=20, n=30, seed=4)
+def _two_starts(truth: dict):
+    """A good start (the truth) and a bad one, the kernel, every name and a wide box."""
     good = Hyperparameters(**truth)
     bad = Hyperparameters(sigma_f=0.5, ell_m=0.004, ell_s=0.02, noise_std=0.3)
-    kernel = make_kernel(SPEC)
-    every = ("sigma_f", "ell_m", "ell_s", "noise_std")
     box = {
         "gradient": (0.1, 1e3),
         "ell_m": (1e-3, 1.0),
         "ell_s": (1e-2, 1.0),
         "noise_std": (1e-3, 1.0),
     }
+    return good, bad, make_kernel(SPEC), ("sigma_f", "ell_m", "ell_s", "noise_std"), box
+
+
+def test_multi_start_picks_the_best():
+    truth = dict(sigma_f=0.5, ell_m=0.05, ell_s=0.2, noise_std=0.02)
+    X, y, valid = gp_samples(truth, n_gps=20, n=30, seed=4)
+    good, bad, kernel, every, box = _two_starts(truth)
     common = dict(kernel=kernel, train=every, bounds=box)
     fit = maximise_lml(X, y, valid, initial=[bad, good], maxiter=40, **common)
     screened = [s["objective"] for s in fit.starts]
@@ -222,16 +226,7 @@ def test_heldout_terms_choose_the_start():
     truth = dict(sigma_f=0.5, ell_m=0.05, ell_s=0.2, noise_std=0.02)
     X, y, valid = gp_samples(truth, n_gps=12, n=30, seed=5)
     Xv, yv, vv = gp_samples(truth, n_gps=4, n=30, seed=6)
-    good = Hyperparameters(**truth)
-    bad = Hyperparameters(sigma_f=0.5, ell_m=0.004, ell_s=0.02, noise_std=0.3)
-    kernel = make_kernel(SPEC)
-    every = ("sigma_f", "ell_m", "ell_s", "noise_std")
-    box = {
-        "gradient": (0.1, 1e3),
-        "ell_m": (1e-3, 1.0),
-        "ell_s": (1e-2, 1.0),
-        "noise_std": (1e-3, 1.0),
-    }
+    good, bad, kernel, every, box = _two_starts(truth)
     fit = maximise_lml(
         X,
         y,

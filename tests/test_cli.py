@@ -84,7 +84,8 @@ def test_parser_map_defaults_are_the_gpmap_defaults():
     for argv, cap in ((["map", "s.ply"], ref.max_points_per_gp), (["demo"], ref.max_points_per_gp)):
         a = parser().parse_args([*argv, "--out", "o"])
         got = (a.resolution, a.block_size, a.kernel, a.gap, a.update, a.fusion, a.chunking)
-        got += (a.seed, a.device, a.dtype)
+        # dtype None: the map's own default (float32 for cell updates)
+        got += (a.seed, a.device, str(GPMap(**map_params(a)).dtype).removeprefix("torch."))
         want = (ref.resolution, ref.block_size, ref.kernel.spec, ref.gap, ref.update_mode)
         want += (ref.fusion, ref.chunking)
         want += (ref.seed, str(ref.device), str(ref.dtype).removeprefix("torch."))

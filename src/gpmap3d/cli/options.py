@@ -233,7 +233,12 @@ def map_options(p: argparse.ArgumentParser, **overrides: Any) -> None:
     opt("chunking", "split of large extended blocks", choices=CHUNKINGS)
     opt("seed", "random seed", type=natural)
     opt("device", "torch device: cpu or cuda[:N]", type=device)
-    g.add_argument("--dtype", choices=("float64", "float32"), default=d["dtype"])
+    g.add_argument(
+        "--dtype",
+        choices=("float64", "float32"),
+        default=d["dtype"],
+        help="precision (default: float32 for cell updates, float64 for block updates)",
+    )
     g.add_argument(
         "--fit", action="store_true", help="train the hyperparameters on the scans first"
     )

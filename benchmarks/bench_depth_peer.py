@@ -37,9 +37,9 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
+from bench_3dmatch import tsdf_run  # the same TSDF peer run (benchmarks/ is on sys.path)
 from gpmap3d import GPMap
 from gpmap3d._machine import describe
-from gpmap3d.baselines import TSDFBaseline
 from gpmap3d.datasets import threedmatch as tm
 from gpmap3d.sensors import open_depth_folder
 
@@ -86,19 +86,6 @@ def gp_run(args, ids: list[int]) -> dict:
         "hyperparameters": m.hyperparameters,
         "dtype": str(m.dtype).removeprefix("torch."),
     }
-
-
-def tsdf_run(args, ids: list[int]) -> dict:
-    K = tm.read_intrinsics(Path(args.data) / "camera-intrinsics.txt")
-    peer = TSDFBaseline(args.resolution)
-    seconds = []
-    for i in ids:
-        stem = Path(args.data) / "seq-01" / f"frame-{i:06d}"
-        depth = tm.read_depth_png(f"{stem}.depth.png")
-        seconds.append(peer.integrate(depth, K, tm.read_pose(f"{stem}.pose.txt")))
-    t0 = time.perf_counter()
-    mesh = peer.mesh()
-    return {"mesh": mesh, "seconds_per_frame": seconds, "mesh_seconds": time.perf_counter() - t0}
 
 
 def picture(gp_mesh, tsdf_mesh, path: Path) -> None:
@@ -163,7 +150,7 @@ def main(argv=None) -> int:
         if args.frames == "all"
         else [int(i) for i in args.frames.split(",")]
     )
-    gp, tsdf = gp_run(args, ids), tsdf_run(args, ids)
+    gp, tsdf = gp_run(args, ids), tsdf_run(args.data, ids, args)
     ref = np.concatenate(
         [f.points for f in tm.load_3dmatch(args.data, ids, stride=args.ref_stride)]
     )

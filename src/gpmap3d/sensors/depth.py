@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validation import check_int, check_positive
+from .._validation import _as_real_array, check_int, check_positive
 from ..datasets import threedmatch as _tdm
 from ..exceptions import InputError
 
@@ -82,13 +82,8 @@ def check_pose(T_wc) -> np.ndarray:
 
 
 def _real(value, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value)
-    except Exception as exc:  # ragged lists and the like
-        raise InputError(f"`{name}` cannot be converted to an array: {exc}") from None
-    if arr.dtype == object or arr.dtype.kind not in "iuf":
-        raise InputError(f"`{name}` must hold real numbers, got dtype {arr.dtype}")
-    return arr.astype(np.float64)
+    """``value`` as a float64 array, or InputError naming ``name``."""
+    return _as_real_array(value, name).astype(np.float64)
 
 
 def depth_points(

@@ -7,7 +7,8 @@ Usage::
     .venv/bin/python benchmarks/guard.py --backend torch ...    # the torch kernels, either way
 
 Maps two bunny scans at 5% (``gpmap3d.experiments.timing.GUARD_CASE``) with the GP map
-(cell updates) and with OctoMap, three times each, interleaved, in one process. It fails
+(cell updates, on one thread like OctoMap, so that the ratio does not depend on the
+cores a machine lends) and with OctoMap, three times each, interleaved, in one process. It fails
 (exit 1) when the median GP/OctoMap ratio is more than twice the ratio recorded in
 ``benchmarks/guard_baseline.json``. A ratio, not seconds, so that a slower or busier
 machine does not trip it. The test suite runs the same check (tests/test_perf_guard.py).
@@ -30,7 +31,6 @@ import sys
 from pathlib import Path
 
 from gpmap3d import config
-from gpmap3d._machine import describe
 from gpmap3d.experiments.timing import GUARD_CASE, guard_check, guard_measure
 from gpmap3d.kernels import covariance_backend
 
@@ -62,13 +62,16 @@ def record(data: str, repeats: int, sessions: int, backend: str, path: Path = BA
     """Measure ``sessions`` times and write the median session as ``backend``'s baseline."""
     runs = [guard_measure(data, repeats) for _ in range(sessions)]
     ratios = [r["ratio"] for r in runs]
+    loads = [r["machine"]["loadavg"] for r in runs]
     median = runs[ratios.index(statistics.median_low(ratios))]
+    machine = median.pop("machine")
     rec = {
         "ratio": median["ratio"],
         "runs": median,
         "session_ratios": ratios,
+        "session_loadavg": loads,
         "case": GUARD_CASE,
-        "machine": describe(),
+        "machine": machine,
     }
     records = json.loads(path.read_text()) if path.exists() else {}
     records[backend] = rec

@@ -62,7 +62,8 @@ def test_gp_to_octomap_ratio_has_not_regressed(bunny_dir):
     backend = covariance_backend()
     recorded = guard.recorded_ratio(backend)
     res = guard_measure(str(bunny_dir), repeats=3)
+    baseline = json.loads(guard.BASELINE.read_text())[backend]
     assert guard_check(res["ratio"], recorded), (
         f"GP/OctoMap time ratio {res['ratio']:.2f} with the {backend} kernels is more than "
-        f"twice the recorded {recorded:.2f} (runs: {res})"
+        f"twice the recorded {recorded:.2f} (runs: {res}; recorded on {baseline['machine']})"
     )

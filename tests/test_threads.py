@@ -201,13 +201,45 @@ def test_ordered_raises_at_the_failing_item():
 
 
 # ---------------------------------------------------------------- the setting
-def test_default_thread_count_is_torchs(torch_threads):
+def test_default_thread_count_is_torchs_capped_by_the_cores(torch_threads, monkeypatch):
+    monkeypatch.setattr(threads, "available_cores", lambda: 8)
     assert config.settings.threads is None
     assert threads.worker_count() == 2
     torch.set_num_threads(1)
     assert threads.worker_count() == 1
-    with config.override(threads=3):
-        assert threads.worker_count() == 3
+    torch.set_num_threads(4)
+    monkeypatch.setattr(threads, "available_cores", lambda: 3)
+    assert threads.worker_count() == 3  # a quota of 3 cores: 4 threads would queue
+    with config.override(threads=5):
+        assert threads.worker_count() == 5  # set explicitly: taken as it is
+
+
+def write(path, text):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+
+
+def test_cpu_quota_of_cgroup_v2_and_v1(tmp_path):
+    assert threads.cpu_quota(str(tmp_path)) is None  # no cgroup files
+    write(tmp_path / "v2" / "cpu.max", "150000 100000\n")
+    assert threads.cpu_quota(str(tmp_path / "v2")) == 1.5
+    write(tmp_path / "v2" / "cpu.max", "max 100000\n")
+    assert threads.cpu_quota(str(tmp_path / "v2")) is None
+    write(tmp_path / "v1" / "cpu" / "cpu.cfs_quota_us", "200000\n")
+    write(tmp_path / "v1" / "cpu" / "cpu.cfs_period_us", "100000\n")
+    assert threads.cpu_quota(str(tmp_path / "v1")) == 2.0
+    write(tmp_path / "v1" / "cpu" / "cpu.cfs_quota_us", "-1\n")
+    assert threads.cpu_quota(str(tmp_path / "v1")) is None
+
+
+def test_available_cores_takes_the_smaller_of_affinity_and_quota(monkeypatch):
+    monkeypatch.setattr(threads.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
+    monkeypatch.setattr(threads, "cpu_quota", lambda: None)
+    assert threads.available_cores() == 4
+    monkeypatch.setattr(threads, "cpu_quota", lambda: 1.5)
+    assert threads.available_cores() == 2
+    monkeypatch.setattr(threads, "cpu_quota", lambda: 0.2)
+    assert threads.available_cores() == 1
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])

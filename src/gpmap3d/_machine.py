@@ -11,12 +11,15 @@ def describe() -> dict:
 
     ``torch_threads`` is torch's intra-op thread count of the calling thread,
     ``map_threads`` the threads a map update computes its batches with
-    (:func:`gpmap3d.threads.worker_count`), ``loadavg`` the 1-minute load average
+    (:func:`gpmap3d.threads.worker_count`), ``cores`` the cores the process may run on
+    (:func:`gpmap3d.threads.available_cores`: affinity and cgroup quota),
+    ``cpu_quota`` the cgroup's quota in cores (None: none), ``simd`` the vector
+    instructions torch's CPU kernels use, ``loadavg`` the 1-minute load average
     (runnable processes: above ``nproc``, timings are shared with other work).
     """
     import torch
 
-    from .threads import worker_count
+    from .threads import available_cores, cpu_quota, worker_count
 
     cpu = "unknown"
     try:
@@ -29,9 +32,12 @@ def describe() -> dict:
         pass
     return {
         "nproc": os.cpu_count(),
+        "cores": available_cores(),
+        "cpu_quota": cpu_quota(),
         "cpu": cpu,
         "python": platform.python_version(),
         "torch": torch.__version__,
+        "simd": torch.backends.cpu.get_cpu_capability(),
         "torch_threads": torch.get_num_threads(),
         "map_threads": worker_count(),
         "loadavg": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,

@@ -67,7 +67,8 @@ class Settings:
     threads : int or None
         Threads that compute a map update's batches of local GPs on the CPU, each with
         one torch intra-op thread (:mod:`gpmap3d.threads`); None (default): torch's
-        intra-op thread count of the calling thread, ``torch.get_num_threads()``.
+        intra-op thread count of the calling thread, ``torch.get_num_threads()``,
+        capped by the cores the process may run on (CPU affinity, cgroup quota).
     """
 
     jitter_start: float = 1e-12

@@ -22,7 +22,9 @@ two threads 1.84–1.93× faster than one when the cores are free, and the four-
 How many threads: ``gpmap3d.config.settings.threads``; None (default) takes torch's
 intra-op thread count of the calling thread when the update starts
 (``torch.get_num_threads()``, i.e. ``OMP_NUM_THREADS`` or the cores), so a process that
-asked torch for one thread gets one here too.
+asked torch for one thread gets one here too, capped by the cores this process may
+actually run on (:func:`available_cores`: its CPU affinity and a container's CPU quota,
+which torch does not read; more threads than the quota only queue behind each other).
 
 Scope of the change to torch: :func:`intra_op` sets the *calling thread's* intra-op
 thread count (``torch.set_num_threads``) for the duration of the map's work and
@@ -38,6 +40,8 @@ from __future__ import annotations
 import collections
 import contextlib
 import itertools
+import math
+import os
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -48,7 +52,7 @@ import torch
 from .config import settings
 from .exceptions import InputError
 
-__all__ = ["intra_op", "map_work", "ordered", "worker_count"]
+__all__ = ["available_cores", "intra_op", "map_work", "ordered", "worker_count"]
 
 #: Worker count of the map work in progress in each thread (see :func:`map_work`).
 _active = threading.local()
@@ -68,8 +72,49 @@ def check_threads(value: Any, name: str = "threads") -> int | None:
     return value
 
 
+def cpu_quota(root: str = "/sys/fs/cgroup") -> float | None:
+    """The CPU quota of this process's cgroup, in cores, or None where there is none.
+
+    Reads cgroup v2 (``cpu.max``: ``"quota period"`` or ``"max period"``) or, failing
+    that, cgroup v1 (``cpu/cpu.cfs_quota_us`` and ``cpu/cpu.cfs_period_us``; a quota of
+    -1 is none). A container started with ``--cpus 1.5`` has a quota of 1.5 cores.
+    """
+    try:
+        with open(os.path.join(root, "cpu.max"), encoding="ascii") as fh:
+            quota, period = fh.read().split()[:2]
+        return None if quota == "max" else int(quota) / int(period)
+    except (OSError, ValueError):
+        pass
+    try:
+        with open(os.path.join(root, "cpu", "cpu.cfs_quota_us"), encoding="ascii") as fh:
+            quota_us = int(fh.read())
+        with open(os.path.join(root, "cpu", "cpu.cfs_period_us"), encoding="ascii") as fh:
+            period_us = int(fh.read())
+    except (OSError, ValueError):
+        return None
+    return None if quota_us <= 0 or period_us <= 0 else quota_us / period_us
+
+
+def available_cores() -> int:
+    """Cores this process can use: its CPU affinity, capped by its cgroup's CPU quota.
+
+    At least 1. A quota of 1.5 cores counts as 2 (the half core still helps).
+    """
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        cores = os.cpu_count() or 1
+    quota = cpu_quota()
+    if quota is not None:
+        cores = min(cores, math.ceil(quota))
+    return max(1, cores)
+
+
 def worker_count() -> int:
-    """Threads for the map's batches: ``settings.threads``, or ``torch.get_num_threads()``.
+    """Threads for the map's batches: ``settings.threads``, or torch's count, capped.
+
+    The default (``settings.threads`` None) is ``torch.get_num_threads()`` capped by
+    :func:`available_cores`; a value set in ``settings.threads`` is taken as it is.
 
     Raises
     ------
@@ -80,7 +125,7 @@ def worker_count() -> int:
     if active is not None:  # inside map_work: the count taken when it started
         return active
     n = check_threads(settings.threads, "gpmap3d.config.settings.threads")
-    return torch.get_num_threads() if n is None else n
+    return min(torch.get_num_threads(), available_cores()) if n is None else n
 
 
 @contextlib.contextmanager

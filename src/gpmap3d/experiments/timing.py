@@ -29,7 +29,10 @@ __all__ = [
 ]
 
 #: The reduced bunny case of the CI regression guard: two scans, 5% of the points, the
-#: paper's cells and blocks and the hyperparameters trained on the full protocol.
+#: paper's cells and blocks and the hyperparameters trained on the full protocol. The GP
+#: map runs on one thread, as OctoMap does: the ratio then compares code, not how many
+#: cores a machine lends (on 2 cores the two-thread ratio was 1.1-1.6 here and 2.8 in
+#: CI, which lent the map about one core; the one-thread ratio is 2.3-2.6 here).
 GUARD_CASE = {
     "scans": ("bun000", "bun090"),
     "frac": 0.05,
@@ -38,6 +41,7 @@ GUARD_CASE = {
     "block_size": 0.02,
     "max_points_per_gp": 100,
     "hyperparameters": {"sigma_f": 0.011, "ell_m": 0.0379, "ell_s": 0.0893, "noise_std": 9.68e-5},
+    "threads": 1,
 }
 
 
@@ -135,24 +139,30 @@ def median_ratio(a: Sequence[float], b: Sequence[float]) -> float:
 
 
 def guard_measure(data: str, repeats: int = 3) -> dict:
-    """Time the guard case: GP map (cell updates) and OctoMap, interleaved.
+    """Time the guard case: GP map (cell updates, ``GUARD_CASE["threads"]``) and OctoMap,
+    interleaved.
 
-    Returns the runs, the medians and ``ratio``, the median per-run GP/OctoMap ratio.
+    Returns the runs, the medians, ``ratio``, the median per-run GP/OctoMap ratio, and
+    ``machine`` (:func:`gpmap3d._machine.describe`).
     """
+    from .. import config
+    from .._machine import describe
     from ..datasets.stanford import load_bunny
 
     c = GUARD_CASE
     scans = load_bunny(data, c["scans"], frac=c["frac"], seed=c["seed"])
     kw = map_kwargs(c)
-    time_gpmap(scans[:1], **kw)  # warm-up: first-call costs of torch and the loaders
-    res = interleaved(
-        {
-            "octomap": lambda: time_octomap(scans, c["resolution"])["seconds"],
-            "gp_cell": lambda: time_gpmap(scans, **kw)["seconds"],
-        },
-        repeats,
-    )
+    with config.override(threads=c["threads"]):
+        time_gpmap(scans[:1], **kw)  # warm-up: first-call costs of torch and the loaders
+        res = interleaved(
+            {
+                "octomap": lambda: time_octomap(scans, c["resolution"])["seconds"],
+                "gp_cell": lambda: time_gpmap(scans, **kw)["seconds"],
+            },
+            repeats,
+        )
     res["ratio"] = median_ratio(res["gp_cell"]["runs"], res["octomap"]["runs"])
+    res["machine"] = describe()
     return res
 
 

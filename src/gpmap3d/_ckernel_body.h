@@ -1,5 +1,5 @@
 /* The compute functions of _ckernel.c, for one floating type: included twice by it, with
- * T (the type), GC (the G coefficients in that type), SUF(name) (the function names'
+ * T (the type), GC (the G coefficients in that type), NG (how many of them), SUF(name) (the function names'
  * suffix) and EXP, SQRT, FMAX (the type's functions) defined. Not a header of its own; no include guard on purpose. */
 
 /* One row of covariances from squared distances `dx2 + d[k]`, k < n. */
@@ -13,8 +13,8 @@ SUF(row)(T dx2, const T *restrict d, long n, T a, T inv_ls, T s2, T *restrict ou
         /* clamped at 0: exactly 0 outside the support */
         const T w = FMAX((T)1 - r * inv_ls, (T)0);
         const T u = w * w, t = u - (T)0.5;
-        T g = GC[17];
-        for (int m = 16; m >= 0; --m)
+        T g = GC[NG - 1];
+        for (int m = NG - 2; m >= 0; --m)
             g = g * t + GC[m];
         out[k] = s2 * matern * (w * u * u * g);
     }

@@ -10,7 +10,10 @@ fused, the map predicts the signed distance at 2,000 of that scan's hits (true v
 held-out data the map has not seen) and reports z² = μ²/σ² on the observed ones (an
 honest variance gives a mean z² of 1). Then it scores the 95% / 50% interval coverage
 of the true signed distance on the observed band cells within 1 cm of the surface, raw
-and with the variance scaled by the mean z² (a global recalibration).
+and with the variance scaled by the mean z² (a global recalibration). Last, the share of
+100,000 samples of the reference surface within 1, 2, 3 and 5 mm of any scanned point (the
+protocol's 10% and all points of the four scans): the ceiling of a mesh's recall that puts
+surface only where a scan saw it.
 """
 
 from __future__ import annotations
@@ -20,9 +23,12 @@ import json
 import sys
 
 import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
 
 from gpmap3d import GPMap
 from gpmap3d import evaluation as ev
+from gpmap3d.datasets.stanford import load_bunny
 from gpmap3d.experiments.bunny.config import PAPER, BunnyConfig
 from gpmap3d.experiments.bunny.prepare import prepare
 
@@ -54,6 +60,13 @@ def main(argv=None) -> int:
         )
         row = {"variance": name, "kappa": k, "coverage95": u.coverage95}
         print(json.dumps(row | {"coverage50": u.coverage50, "nlpd": u.nlpd}), flush=True)
+    reference = trimesh.Trimesh(data.vertices, data.faces, process=False)
+    samples, _ = trimesh.sample.sample_surface(reference, 100_000, seed=0)
+    every = load_bunny(args.data, frac=1.0, seed=0)
+    for name, scans in (("protocol points", data.scans), ("all scan points", every)):
+        d, _ = cKDTree(np.concatenate([s.points for s in scans])).query(samples)
+        share = {f"{t * 1e3:g} mm": float(np.mean(d <= t)) for t in (0.001, 0.002, 0.003, 0.005)}
+        print(json.dumps({"surface_within": name, **share}), flush=True)
     return 0
 
 

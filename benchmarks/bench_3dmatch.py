@@ -4,7 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_3dmatch.py --data ../shared/data/3dmatch_seq01 \\
         --out 3dmatch_out.json [--sets 0,1,2 116,422] [--untrained]
-        [--train sigma_f,ell_m,ell_s,noise_std]
+        [--train sigma_f,ell_m,ell_s,noise_std] [--select-gradient]
 
 For each frame set: the frames are read with :func:`gpmap3d.datasets.threedmatch.load_3dmatch`
 and back-projected at a stride of 6 pixels (one hit in 36) for the GP map, which is built
@@ -21,7 +21,10 @@ reference point to the nearest vertex) and the F-score at 2 cm. Times are per fr
 Frames 0-2 were used while choosing the training's bounds and prior; 116 and 422 (later
 views of the same room, the data's frames 3 and 4) were kept aside, so the set 116, 422
 is the held-out check, with the same defaults. ``--train`` names the hyperparameters
-``fit_hyperparameters`` trains (default: its own default, the noise).
+``fit_hyperparameters`` trains (default: its own default, the noise);
+``--select-gradient`` then chooses G by held-out occupancy log-loss
+(:mod:`gpmap3d.gradientselect`; its candidates and losses are in the JSON under
+``training.gradient_selection``).
 """
 
 from __future__ import annotations
@@ -87,6 +90,8 @@ def gp_run(frames, args, train: bool) -> dict:
     if train:
         t0 = time.perf_counter()
         options = {"train": args.train.split(",")} if args.train else {}
+        if args.select_gradient:
+            options["select_gradient"] = True
         fit = m.fit_hyperparameters(frames, **options).hyperparameter_fit_
         out["training"] = {
             "seconds": time.perf_counter() - t0,
@@ -97,6 +102,7 @@ def gp_run(frames, args, train: bool) -> dict:
             "bounds": fit.bounds,
             "starts": fit.starts,
             "message": fit.message,
+            "gradient_selection": fit.gradient_selection,
         }
     out["hyperparameters"] = m.hyperparameters
     seconds = [m.update(*f).last_update_.seconds for f in frames]
@@ -128,6 +134,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="3dmatch_out.json")
     ap.add_argument("--sets", nargs="+", default=["0,1,2", "116,422"])
     ap.add_argument("--train", default="", help="names to train, comma-separated")
+    ap.add_argument(
+        "--select-gradient",
+        action="store_true",
+        help="choose G by held-out occupancy log-loss (fit_hyperparameters' select_gradient)",
+    )
     ap.add_argument("--stride", type=int, default=6)
     ap.add_argument("--ref-stride", type=int, default=2)
     ap.add_argument("--resolution", type=float, default=0.02)

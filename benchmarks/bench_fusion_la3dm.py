@@ -14,6 +14,14 @@ the length-scales in BENCHMARKS.md, issue 12 item 7)::
 
     .venv/bin/python benchmarks/bench_fusion_la3dm.py \
         '[{"hyperparameters": {"sigma_f": 0.1, "ell_m": 2.0, "ell_s": 2.0, "noise_std": 0.03}}]'
+
+A variant's ``"fit"`` (a dict of ``fit_hyperparameters`` options) instead trains from the
+library's scale-aware start on the mapped scans, as a new user would
+(``GPMap(0.1, 1.0, gap=0.1).fit_hyperparameters(scans, max_blocks=256, **fit)``), and
+maps with the result: the defaults, and the choice of G by held-out occupancy log-loss::
+
+    .venv/bin/python benchmarks/bench_fusion_la3dm.py \
+        '[{"fit": {}}, {"fit": {"select_gradient": true}}]'
 """
 
 import json
@@ -34,7 +42,26 @@ xyz, labels = heldout_labels(held, 2 * cfg.resolution, seed=cfg.seed)
 cal_xyz, cal_labels = heldout_labels(gp_scans, 2 * cfg.resolution, seed=cfg.seed + 1)
 hp = {"sigma_f": 0.2115, "ell_m": 2.055, "ell_s": 2.148, "noise_std": 0.0317}
 for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
-    options = {"hyperparameters": hp, **kw}
+    kw = dict(kw)
+    fit_options = kw.pop("fit", None)
+    fit = None
+    if fit_options is not None:
+        t = time.perf_counter()
+        fit = (
+            GPMap(resolution=0.1, block_size=1.0, gap=0.1, **kw)
+            .fit_hyperparameters(
+                [(s.points, s.origins) for s in gp_scans], max_blocks=256, **fit_options
+            )
+            .hyperparameter_fit_
+        )
+        kw = {**kw, "hyperparameters": fit.hyperparameters}
+        kw["fit"] = {
+            "options": fit_options,
+            "seconds": round(time.perf_counter() - t, 1),
+            "gradient": fit.gradient,
+            "selection": fit.gradient_selection,
+        }
+    options = {"hyperparameters": hp, **{k: v for k, v in kw.items() if k != "fit"}}
     m = GPMap(resolution=0.1, block_size=1.0, gap=0.1, **options)
     t = time.perf_counter()
     for s in gp_scans:

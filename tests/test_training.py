@@ -272,10 +272,12 @@ def test_gpmap_fit_hyperparameters(small_scans):
     fit = m.fit_hyperparameters(small_scans, max_blocks=64, maxiter=30).hyperparameter_fit_
     assert fit.history[-1] > fit.history[0]
     assert m.hyperparameters == fit.hyperparameters
-    # By default only the noise is trained; the rest stay at the start.
+    # By default only the noise is trained; the rest stay at the start (G is chosen by
+    # held-out occupancy log-loss only on request: test_gradient_selection.py).
     assert fit.trained == ("noise_std",)
     for k in ("sigma_f", "ell_m", "ell_s"):
         assert fit.hyperparameters[k] == pytest.approx(start[k], rel=1e-9), k
+    assert fit.gradient_selection is None
     assert fit.n_blocks <= 64 and fit.n_points > 0
     lo, hi = fit.bounds["noise_std"]
     assert (lo, hi) == pytest.approx((1e-6, 5e-4))  # gap/1000 .. gap/2 with the 1 mm gap

@@ -465,7 +465,8 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         marginal likelihoods, before any :meth:`update` (the map's state depends on them).
 
         ``options`` go to :func:`gpmap3d.training.fit_hyperparameters` (``max_blocks``,
-        ``train``, ``maxiter``, ``seed``, ``neighbourhood``, ``bounds``). Returns ``self``
+        ``train``, ``maxiter``, ``seed``, ``neighbourhood``, ``bounds``,
+        ``select_gradient``). Returns ``self``
         with the fitted ``hyperparameters``; the fit (values, objective history, timing)
         is in ``hyperparameter_fit_`` (:class:`~gpmap3d.training.HyperparameterFit`).
         """
@@ -485,6 +486,7 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
             gap=self.gap,
             max_points_per_gp=self.max_points_per_gp,
             chunking=self.chunking,
+            fusion=self.fusion,
             device=self.device,
             dtype=torch.float64,  # the optimiser's gradients need it; training is offline
             **options,

@@ -24,7 +24,10 @@ better la3dm map (held-out AUC 0.836 against 0.744), an empty demo mesh and a wo
 bunny (occupancy AUC 0.980 against 0.990, mesh 0.56 mm against 0.12 mm); choosing the
 start by held-out likelihood does not change that. So :mod:`gpmap3d.training` trains
 the noise only by default and holds the scale-aware lengths and G; pass ``train`` to
-train the others.
+train the others by the likelihood, or ``select_gradient=True`` to choose G by the
+held-out occupancy log-loss of cells the scans label themselves
+(:mod:`gpmap3d.gradientselect`, which sees free space: better occupancy on the la3dm
+world, worse meshes on the bunny and the 3DMatch frames).
 
 **Bounds** follow the grid: length-scales from one block (shorter ones decorrelate
 neighbouring hits) to the diagonal of an extended block (the largest distance a local

@@ -8,9 +8,12 @@ With several starts, a quarter of the sampled (scan, block) terms (:data:`HELDOU
 is held out: each start runs a few iterations on the rest, and the one whose values give
 the held-out terms the highest log marginal likelihood is run to the end.
 The search space, its scale-aware bounds and the prior are those of
-:mod:`gpmap3d.regularisation`: the prior's rms gradient G is held by default and
-``sigma_f`` follows the length-scales, because the likelihood of these targets alone
-drives σ_f to a noise-only field on noisy depth data.
+:mod:`gpmap3d.regularisation`: the prior's rms gradient G is not trained by the
+likelihood by default (``sigma_f`` follows the length-scales), because the likelihood of
+these targets alone drives σ_f to a noise-only field on noisy depth data. On request
+(``select_gradient=True``), after the likelihood fit, G is chosen among a few
+candidates by the held-out occupancy log-loss of cells the scans label themselves
+(:mod:`gpmap3d.gradientselect`).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from . import localgp
 from ._validation import check_choice, check_int
 from .blocks import CHUNKINGS, BlockGrid
 from .exceptions import ConvergenceWarning, InputError
+from .gradientselect import selected_hyperparameters, selection_wanted
 from .kernels import HYPERPARAMETER_NAMES, Hyperparameters, Kernel
 from .optim import minimise
 from .regularisation import (
@@ -94,6 +98,12 @@ class HyperparameterFit:
         Every start: ``{"initial": dict, "objective": float, "heldout": float}``, the
         training objective and the held-out log marginal likelihood after
         :data:`SCREEN_ITERATIONS` iterations (or the whole fit for a single start).
+    gradient_selection : dict or None
+        :meth:`GradientSelection.as_dict <gpmap3d.gradientselect.GradientSelection.as_dict>`
+        of the choice of G by held-out occupancy log-loss (the candidates, their
+        log-losses and standard errors, the chosen G, the seconds), or None when G was
+        not selected. ``hyperparameters`` and ``gradient`` hold the chosen G; ``lml``,
+        ``heldout_lml`` and ``history`` are those of the likelihood fit before it.
     """
 
     hyperparameters: dict
@@ -111,6 +121,7 @@ class HyperparameterFit:
     gradient: float = float("nan")
     bounds: dict = dataclasses.field(default_factory=dict)
     starts: list = dataclasses.field(default_factory=list)
+    gradient_selection: dict | None = None
 
 
 def default_starts(
@@ -157,11 +168,15 @@ def fit_hyperparameters(
     starts: Sequence | str = "auto",
     maxiter: int = 100,
     seed: int = 0,
+    select_gradient: bool = False,
+    gradient_candidates: Sequence[float] | None = None,
+    fusion: str = "bcm",
     device: str | torch.device = "cpu",
     dtype: torch.dtype = torch.float64,
 ) -> HyperparameterFit:
     """Maximise the sum of block log marginal likelihoods (plus a weak prior) over a
-    random subset of blocks, from several starts.
+    random subset of blocks, from several starts; then choose the prior's rms gradient
+    G by held-out occupancy log-loss.
 
     Parameters
     ----------
@@ -203,16 +218,36 @@ def fit_hyperparameters(
     maxiter : int
         L-BFGS-B iterations of the chosen start.
     seed : int
-        Seeds the chunking and the block subset.
+        Seeds the chunking, the block subset and the G selection.
+    select_gradient : bool
+        After the likelihood fit, choose G (σ_f at the fitted lengths) among
+        ``gradient_candidates`` by the held-out log-loss of PLSC occupancy on cells the
+        scans label themselves (:func:`gpmap3d.gradientselect.select_gradient`; the
+        lengths and noise are held). Default False: G stays at the start's. The
+        selection favours free-space occupancy (la3dm: held-out AUC 0.744 → 0.844) but
+        chooses lower G on the bunny and the 3DMatch frames, whose meshes it makes
+        worse (see :mod:`gpmap3d.gradientselect`).
+    gradient_candidates : sequence of float, optional
+        The G values tried; default the start's G times
+        :data:`~gpmap3d.gradientselect.GRADIENT_FACTORS`.
+    fusion : {"bcm", "rbcm", "gpoe"}
+        The map's fusion rule, used by the G selection.
 
     Returns
     -------
     HyperparameterFit
+
+    Raises
+    ------
+    InputError
+        Bad options, or ``select_gradient=True`` with ``sigma_f`` in ``train`` (the
+        likelihood then trains G).
     """
     t0 = time.perf_counter()
     neighbourhood = check_choice(neighbourhood, "neighbourhood", ("block", "extended"))
     chunking = check_choice(chunking, "chunking", CHUNKINGS)
     max_blocks = check_int(max_blocks, "max_blocks")
+    select_gradient = selection_wanted(select_gradient, train)
     if isinstance(prior, str):
         prior = (
             default_prior(kernel, grid, gap) if check_choice(prior, "prior", ("auto",)) else None
@@ -255,6 +290,22 @@ def fit_hyperparameters(
         device=device,
         dtype=dtype,
     )
+    if select_gradient:
+        hp, sel = selected_hyperparameters(
+            scans,
+            kernel=kernel,
+            hyperparameters=fit.hyperparameters,
+            grid=grid,
+            gap=gap,
+            max_points_per_gp=max_points_per_gp,
+            chunking=chunking,
+            fusion=fusion,
+            candidates=gradient_candidates,
+            seed=seed,
+        )
+        fit = dataclasses.replace(
+            fit, hyperparameters=hp, gradient=sel.chosen, gradient_selection=sel.as_dict()
+        )
     return dataclasses.replace(fit, n_blocks=n_blocks, seconds=time.perf_counter() - t0)
 
 

@@ -193,7 +193,7 @@ def test_real_scanned_box_as_accurate_as_poisson_reference():
 def test_real_can_has_no_sheets():
     """The soup can (a tuning object), 3,000 samples, 1 mm noise: no sheets far from the
     data (mean accuracy 0.80% of the diagonal before issue 16's second round, 0.89% with
-    every face; now 0.42% with the 62-view normals, with or without the variance bound),
+    every face; 0.42% with the 62-view normals; 0.33% with the shrinking-ball offsets),
     and the default mesh ends where the posterior std exceeds 1.5 default cells."""
     mesh = trimesh.load(DATA / "scanned_objects" / "can__alphabet_soup.ply", process=True)
     pts, _ = trimesh.sample.sample_surface(mesh, 3000, seed=0)

@@ -51,7 +51,6 @@ from .fitting import (
 from .grid import GridPrediction, cell_lattice, near_level
 from .inducing import inducing_spacing, initial_inducing
 from .meshing import keep_faces, relative_threshold, supported_components, surface_cells
-from .normals import estimate_noise
 from .posterior import lattice_state, predict_normalised
 from .preprocess import (
     ObjectInput,
@@ -86,8 +85,10 @@ class GPIS(ViewerMixin, TouchPlanning):
     num_inducing : int, optional
         Inducing inputs of SGPR (at most the number of object points). None (default):
         ``min(1000, N // 3)``. Measured on the scanned butter box (3,000 points, 1 mm
-        noise), mesh accuracy 0.40% of the diagonal with 300, 0.34% with 600, 0.29% with
-        1,000 (Poisson 0.29%), 0.32% with 2,000.
+        noise, before the shrinking-ball offsets), mesh accuracy 0.40% of the diagonal with
+        300, 0.34% with 600, 0.29% with 1,000 (Poisson 0.29%), 0.32% with 2,000; with them
+        (tuning objects, mean accuracy at 500 / 700 / 1,000): red bowl 0.31 / 0.26 / 0.23,
+        ramekin 0.42 / 0.35 / 0.34, butter box 0.24 / 0.25 / 0.25.
     inducing_init : {"kmeans", "fps"}
         k-means centres (Lloyd's iterations from farthest points) or farthest-point
         samples of the training inputs.
@@ -284,8 +285,7 @@ class GPIS(ViewerMixin, TouchPlanning):
             # The noise model: measured across the surface (local plane fits), not a
             # fixed 0.01 of the radius.
             lo, hi = bounds["noise_std"]
-            u = data.X[: data.n_points]
-            init["noise_std"] = float(np.clip(estimate_noise(u), lo, hi))
+            init["noise_std"] = float(np.clip(data.noise, lo, hi))
         objective = Objective(
             data,
             kernel,

@@ -181,21 +181,39 @@ def _clear_majority(pts: np.ndarray, normals: np.ndarray, nbr: np.ndarray) -> np
     return normals
 
 
-def estimate_noise(points: np.ndarray, k: int = 16) -> float:
+def estimate_noise(points: np.ndarray, k: int = 16, *, normals: np.ndarray | None = None) -> float:
     """Standard deviation of the points' noise across the surface, from local plane fits.
 
-    The median over points of ``s_min / √(k − 4)``, with ``s_min`` the smallest singular
-    value of the point's ``k + 1`` centred neighbours. A plane fit leaves ``k − 2``
-    degrees of freedom, but the smallest principal direction is also the one that fits
-    the noise best, so ``s_min`` is biased low; ``k − 4`` was calibrated on noisy planes
-    (``tests/test_gpis_real.py``: 2% noise recovered within 10%). Curvature and thin
-    walls (both sides in one neighbourhood) inflate it.
+    The median over points of ``√(λ_min / (k' − 5))``, with ``λ_min`` the smallest
+    eigenvalue of the scatter matrix of the point's ``k' ≤ k + 1`` centred neighbours
+    (itself included). A plane fit leaves ``k' − 3`` degrees of freedom, but the smallest
+    principal direction is also the one that fits the noise best, so ``λ_min`` is biased
+    low; ``k' − 5`` was calibrated on noisy planes (``tests/test_gpis_real.py``: 2% noise
+    recovered within 10%). Curvature inflates it, and so do thin walls, whose two sides
+    fall in one neighbourhood: with ``normals`` (oriented), only the neighbours whose
+    normal is on the point's side (``nᵢ·nⱼ > 0``) count, and points with fewer than 8 of
+    them are left out. Measured on the scanned objects (1 mm noise): red bowl 2.74 mm
+    without normals, 1.19 mm with; ramekin 1.93 / 1.29 mm; butter box 1.08 / 1.04 mm.
+    :class:`~gpmap3d.gpis.GPIS` does not pass normals: with the closer estimate (as the
+    GP's noise and the offsets' wall tolerance) the tuning objects' meshes were slightly
+    worse (mean accuracy, % of the diagonal: red bowl 0.231 → 0.240, ramekin 0.339 →
+    0.351, soup can 0.333 → 0.335; boxes and bottle unchanged).
     """
     from scipy.spatial import cKDTree
 
     pts = np.asarray(points, dtype=np.float64)
     k = min(k, len(pts) - 1)
     _, nbr = cKDTree(pts).query(pts, k=k + 1)
-    local = pts[nbr] - pts[nbr].mean(axis=1, keepdims=True)
-    s = np.linalg.svd(local, compute_uv=False)[:, -1]
-    return float(np.median(s) / np.sqrt(max(k - 4, 1)))
+    if normals is None:
+        w = np.ones(nbr.shape)
+    else:
+        nrm = np.asarray(normals, dtype=np.float64)
+        w = (np.einsum("ikj,ij->ik", nrm[nbr], nrm) > 0).astype(np.float64)
+    count = w.sum(axis=1)
+    local = pts[nbr]
+    centre = (w[:, :, None] * local).sum(axis=1) / count[:, None]
+    d = (local - centre[:, None, :]) * np.sqrt(w)[:, :, None]
+    lam = np.linalg.eigvalsh(np.einsum("ikj,ikl->ijl", d, d))[:, 0]
+    ok = count >= min(8, k + 1)
+    dof = np.maximum(count[ok] - 5.0, 1.0)
+    return float(np.median(np.sqrt(np.maximum(lam[ok], 0.0) / dof)))

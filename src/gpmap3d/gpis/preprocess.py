@@ -22,8 +22,8 @@ Topology modes (combine with ``+``):
 ``normals``  points offset by up to ±``normal_offset`` along the normals, targets
              ∓offset (outside negative), with the noise of the point they come from (right
              for any shape, cavities included; fixes the slope of the function at the
-             surface); each offset is at most half the distance to the nearest point with
-             an opposite normal on that side, so it never crosses a thin wall
+             surface); each offset reaches at most a quarter of the way to the medial
+             axis on that side (shrinking balls), so it never crosses a thin wall
              (:mod:`~gpmap3d.gpis.thinwall`)
 ``auto``     ``normals+sphere``, with normals estimated from the cloud
              (:func:`estimate_normals`) when none are given
@@ -43,8 +43,12 @@ import numpy as np
 
 from .._validation import as_points
 from ..exceptions import InputError
-from .normals import estimate_normals
+from .normals import estimate_noise, estimate_normals
 from .thinwall import wall_offsets
+
+#: Points nearer than this many noise standard deviations to a point's tangent plane are
+#: its own surface, not a wall behind it (:func:`~gpmap3d.gpis.thinwall.wall_offsets`).
+WALL_TOLERANCE_NOISE = 2.0
 
 __all__ = [
     "Normalisation",
@@ -143,12 +147,14 @@ def topology_points(
     n_sphere: int = 64,
     normal_offset: float = 0.05,
     interior: np.ndarray | None = None,
+    noise: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Extra inputs (K, 3), targets (K,) (positive inside) and sources (K,), normalised.
 
     ``sources[k]`` is the index of the surface point an offset point was made from
     (it shares that point's noise: it inherits its position error), or −1 for the
-    centre, interior and sphere points (which get the fixed topology noise).
+    centre, interior and sphere points (which get the fixed topology noise). ``noise`` is
+    the points' noise standard deviation (normalised), for the wall test of the offsets.
     """
     xs, ys, src = [], [], []
     if "centre" in modes:
@@ -164,8 +170,9 @@ def topology_points(
         ys.append(np.full(n_sphere, -1.0))
         src.append(np.full(n_sphere, -1))
     if "normals" in modes:
-        # Per point, bounded by half the distance to the other side of a thin wall.
-        d_out, d_in = wall_offsets(u, normals, normal_offset)
+        # Per point, a quarter of the way to the medial axis at most (never across a wall).
+        tol = WALL_TOLERANCE_NOISE * noise
+        d_out, d_in = wall_offsets(u, normals, normal_offset, tolerance=tol)
         xs += [u + d_out[:, None] * normals, u - d_in[:, None] * normals]
         ys += [-d_out, d_in]  # outside < 0
         src += [np.arange(len(u)), np.arange(len(u))]
@@ -264,6 +271,9 @@ class TrainingSet:
         Topology modes used.
     normals_estimated : bool
         Whether the normal offsets come from :func:`estimate_normals`.
+    noise : float
+        Noise standard deviation of the points measured by local plane fits
+        (:func:`~gpmap3d.gpis.normals.estimate_noise`), normalised units.
     """
 
     X: np.ndarray
@@ -274,6 +284,7 @@ class TrainingSet:
     normalisation: Normalisation
     modes: tuple[str, ...]
     normals_estimated: bool
+    noise: float = 0.0
 
 
 def training_set(
@@ -294,6 +305,7 @@ def training_set(
     estimated = "normals" in modes and obj.normals is None
     nrm = estimate_normals(u) if estimated else obj.normals
     inner = None if obj.interior is None else norm.forward(obj.interior)
+    noise = estimate_noise(u)
     Xt, yt, src = topology_points(
         u,
         nrm,
@@ -302,6 +314,7 @@ def training_set(
         n_sphere=n_sphere,
         normal_offset=normal_offset,
         interior=inner,
+        noise=noise,
     )
     fixed = len(obj.labels)
     group = np.concatenate([obj.group, np.where(src >= 0, obj.group[np.maximum(src, 0)], fixed)])
@@ -314,4 +327,5 @@ def training_set(
         normalisation=norm,
         modes=modes,
         normals_estimated=estimated,
+        noise=noise,
     )

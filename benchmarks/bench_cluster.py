@@ -12,8 +12,9 @@ Parts (``--parts``, comma-separated; default all):
   and its variant divided by the distance from the object to the nearest object of
   another class (< 1: the variant stays nearer its own object than any other class),
   and the ARI of the 12 objects in 4 clusters. Writes ``drift.md`` and ``drift.json``.
-- ``generated``: ``gpmap3d cluster --benchmark 4`` through GPIS (realistic scans) and
-  with ``--meshes`` (noisy meshes of random resolution).
+- ``generated``: ``gpmap3d cluster --benchmark 4 --seed S`` through GPIS (realistic
+  scans) for seeds 0-7 (``--seeds``; 0, 1, 3 tuned on, the others held out),
+  ``--benchmark 3`` at seed 0, and ``--meshes`` (noisy meshes of random resolution).
 - ``scanned``: the 12 real objects in 4 classes, as meshes and through GPIS (1,500
   samples, 0.5 mm noise); scores on all and on the held-out objects (not looked at while
   the method and radius were chosen), and the agreement of the two partitions.
@@ -176,14 +177,28 @@ def _subset_scores(j: dict, keep) -> dict:
     return cluster_scores([j["labels"][f] for f in files], [j["assignments"][f] for f in files])
 
 
-def generated(out: Path) -> dict:
+#: Seeds of the realistic generated benchmark looked at while choosing the radius rule
+#: and the seen-variance ratio (issue 16); the others are held out.
+GENERATED_TUNE = (0, 1, 3)
+
+
+def generated(out: Path, seeds=(0, 1, 2, 3, 4, 5, 6, 7)) -> dict:
+    """The realistic benchmark (4 per class) at each seed, 3 per class at seed 0, and
+    the noisy meshes; the mean ARI over the seeds not used for tuning."""
     res = {}
-    for name, extra in (("generated", []), ("generated_meshes", ["--meshes"])):
+    runs = [(f"generated_seed{s}", ["--benchmark", "4", "--seed", str(s)]) for s in seeds]
+    runs += [
+        ("generated_3per_class", ["--benchmark", "3", "--seed", "0"]),
+        ("generated_meshes", ["--benchmark", "4", "--meshes"]),
+    ]
+    for name, extra in runs:
         t0 = time.perf_counter()
-        j = _run(
-            ["cluster", "--benchmark", "4", "--clusters", "3", *extra, "--out", str(out / name)]
-        )
+        j = _run(["cluster", *extra, "--clusters", "3", "--out", str(out / name)])
         res[name] = {**j["scores"], "seconds": time.perf_counter() - t0}
+        print(name, res[name], flush=True)
+    held = [res[f"generated_seed{s}"]["ari"] for s in seeds if s not in GENERATED_TUNE]
+    res["held_out_mean_ari"] = float(np.mean(held)) if held else None
+    res["mean_ari"] = float(np.mean([res[f"generated_seed{s}"]["ari"] for s in seeds]))
     return res
 
 
@@ -230,6 +245,9 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default="../shared/data")
     ap.add_argument("--out", default="docs/clustering")
     ap.add_argument("--parts", default="drift,generated,scanned,older")
+    ap.add_argument(
+        "--seeds", default="0,1,2,3,4,5,6,7", help="generated: seeds of the realistic runs"
+    )
     args = ap.parse_args(argv)
     data, out = Path(args.data), Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -239,7 +257,7 @@ def main(argv=None) -> int:
         if part == "drift":
             summary[part] = drift(data, out)
         elif part == "generated":
-            summary[part] = generated(out)
+            summary[part] = generated(out, tuple(int(x) for x in args.seeds.split(",")))
         elif part == "scanned":
             summary[part] = scanned(data, out)
         elif part == "older":

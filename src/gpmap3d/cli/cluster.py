@@ -14,7 +14,7 @@ from ..experiments.clustering import (
     object_mesh,
     read_labels,
 )
-from ..shape.features import DEFAULT_RADIUS, FEATURE_METHODS
+from ..shape.features import DEFAULT_RADIUS, FEATURE_METHODS, NOISE_RADIUS
 from .options import (
     bandwidth,
     check_inputs,
@@ -92,7 +92,8 @@ def add_parser(sub) -> None:
         type=fraction,
         default=d["relative_radius"],
         help=f"curvature neighbourhood radius, fraction of each object's bounding-box "
-        f"diagonal (default {DEFAULT_RADIUS} for quadric, 0.025 for vertex)",
+        f"diagonal (default {DEFAULT_RADIUS} for quadric, 0.025 for vertex; through GPIS "
+        f"at least {NOISE_RADIUS} x sqrt(noise / diagonal))",
     )
     p.add_argument(
         "--compression",

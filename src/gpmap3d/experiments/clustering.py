@@ -115,8 +115,9 @@ def benchmark_meshes(
         Object names; with ``realistic``, the scan condition is appended.
     labels : list of str
         The class of each object.
-    meshes : list of ((V, 3) ndarray, (F, 3) ndarray)
-        Vertices and faces, in the object's units.
+    meshes : list of ((V, 3) ndarray, (F, 3) ndarray[, dict])
+        Vertices and faces, in the object's units; GPIS meshes add the options of
+        :func:`~gpmap3d.shape.features.curvature_features` they imply.
     """
     import trimesh
 
@@ -148,15 +149,18 @@ def benchmark_meshes(
     return names, labels, meshes
 
 
-def gpis_mesh(points: np.ndarray, cfg: ClusterConfig) -> tuple[np.ndarray, np.ndarray]:
-    """GPIS mesh (vertices, faces) of one object's points, the whole surface."""
+def gpis_mesh(points: np.ndarray, cfg: ClusterConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+    """GPIS mesh (vertices, faces) of one object's points, the whole surface, and the
+    feature options it implies: which vertices were seen, and the scan's noise."""
     from ..gpis import GPIS
+    from ..shape.features import seen_weights
 
     g = GPIS(num_inducing=min(cfg.num_inducing, len(points)), seed=cfg.seed).fit(points)
     # The whole surface (curvatures need no holes): variance_threshold=None, not the
     # default "auto", which cuts 331 of the teddy's 46,328 faces at 1,500 points.
-    v, f, _ = g.mesh(variance_threshold=None)
-    return v, f
+    v, f, var = g.mesh(variance_threshold=None)
+    noise = float(max(g.hyperparameters_["noise_std"].values()))
+    return v, f, {"vertex_weights": seen_weights(var, g.surface_variance()), "noise_std": noise}
 
 
 def cluster_meshes(
@@ -174,7 +178,7 @@ def cluster_meshes(
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     feats = []
-    for name, (v, f) in zip(names, meshes, strict=True):
+    for name, (v, f, *extra) in zip(names, meshes, strict=True):
         say(f"curvatures of {name}")
         k = curvature_features(
             v,
@@ -183,6 +187,7 @@ def cluster_meshes(
             relative_radius=cfg.relative_radius,
             n_points=cfg.max_features,
             seed=cfg.seed,
+            **(extra[0] if extra else {}),  # a reconstruction's seen part and noise
         )
         feats.append(compress(k, cfg.compression))
     say("distances")

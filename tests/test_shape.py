@@ -223,7 +223,7 @@ def test_cluster_command_with_meshes_and_labels(tmp_path, capsys):
 def test_generated_benchmark_clusters_by_shape(tmp_path):
     """Three boxes, cylinders and ellipsoids each, sampled all round with noise and
     reconstructed by GPIS (the original benchmark; the realistic one with 3 per class,
-    seed 0, gives ARI 0.48: one single-view box becomes its own cluster)."""
+    seed 0, gives ARI 1.000 since the features count the seen part only)."""
     out = tmp_path / "bench"
     assert (
         main(

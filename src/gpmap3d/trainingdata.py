@@ -67,12 +67,9 @@ def training_gps(
         # Chunked as the map chunks (random or spatially compact split).
         point_cells = cells if chunking == "compact" else None
         chunks = _blocks.make_chunks(codes, members, cap, rng, point_cells=point_cells)
-        origins = grid.block_origins(_blocks.decode(chunks.block_codes))
-        for c in range(chunks.n_chunks):
-            idx = chunks.members[c, : chunks.sizes[c]]
-            b = chunks.chunk_block[c]
-            xs.append(X[idx] - origins[b])
-            ys.append(y[idx])
+        for x, v, b in _chunk_data(chunks, grid, X, y):
+            xs.append(x)
+            ys.append(v)
             blocks_of_gp.append(n_terms + b)
         n_terms += chunks.n_blocks
     # A random subset of (scan, block) terms, with all their chunks.
@@ -84,6 +81,16 @@ def training_gps(
     xs = [x for x, k in zip(xs, keep, strict=True) if k]
     ys = [v for v, k in zip(ys, keep, strict=True) if k]
     return (*_pad(xs, ys), terms[keep])
+
+
+def _chunk_data(chunks: _blocks.Chunks, grid: BlockGrid, X: np.ndarray, y: np.ndarray):
+    """For each chunk: its inputs relative to its block's corner (n, 3), its targets (n,)
+    and the index of its block in ``chunks.block_codes``."""
+    origins = grid.block_origins(_blocks.decode(chunks.block_codes))
+    for c in range(chunks.n_chunks):
+        idx = chunks.members[c, : chunks.sizes[c]]
+        b = chunks.chunk_block[c]
+        yield X[idx] - origins[b], y[idx], b
 
 
 def _pad(xs: list, ys: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -254,12 +261,9 @@ def sample_problem(
             rng,
             point_cells=cells if chunking == "compact" else None,
         )
-        origins = grid.block_origins(_blocks.decode(chunks.block_codes))
-        for c in range(chunks.n_chunks):
-            idx = chunks.members[c, : chunks.sizes[c]]
-            b = chunks.chunk_block[c]
-            chunk_x.append(X[idx] - origins[b])
-            chunk_y.append(y[idx])
+        for x, v, b in _chunk_data(chunks, grid, X, y):
+            chunk_x.append(x)
+            chunk_y.append(v)
             chunk_block.append(chunks.block_codes[b])
             chunk_group.append(n_groups + b)
         n_groups += chunks.n_blocks

@@ -29,16 +29,25 @@ def tube(r_in=0.04, r_out=0.05, height=0.1):
     return trimesh.creation.annulus(r_min=r_in, r_max=r_out, height=height, sections=96)
 
 
-def test_normal_offsets_never_cross_a_thin_wall():
-    """Inner offsets stay inside the wall, outer ones outside, by the true signed distance."""
-    mesh = tube()
-    pts, face = trimesh.sample.sample_surface(mesh, 3000, seed=0)
+def normal_offset_points(mesh, n_samples: int):
+    """Samples of ``mesh`` with its true normals, their normal-offset training points
+    (GPIS's default offset 0.1), and the true signed distance of each offset point.
+
+    Returns the samples (n, 3), their faces (n,), the training set, the offset points'
+    targets (positive: inner) and their true signed distances (positive inside)."""
+    pts, face = trimesh.sample.sample_surface(mesh, n_samples, seed=0)
     obj = check_object(pts, normals=mesh.face_normals[face])
     data = training_set(obj, ("normals",), sphere_radius=2.0, n_sphere=0, normal_offset=0.1)
     n = data.n_points
     X = data.normalisation.inverse(data.X[n:])
-    inner = data.y[n:] > 0
-    sd = ev.signed_distance(X, mesh.vertices, mesh.faces)  # positive inside the wall
+    return pts, face, data, data.y[n:], ev.signed_distance(X, mesh.vertices, mesh.faces)
+
+
+def test_normal_offsets_never_cross_a_thin_wall():
+    """Inner offsets stay inside the wall, outer ones outside, by the true signed distance."""
+    mesh = tube()
+    pts, face, data, targets, sd = normal_offset_points(mesh, 3000)  # sd > 0 inside the wall
+    inner = targets > 0
     assert np.all(sd[inner] > 0) and np.all(sd[~inner] < 0)
     # The reference: one offset for all (0.1 of the radius = 8 mm, the wall is 10 mm; half
     # the inner offsets of a 10 mm wall at 8 mm reach its other half, and those of the

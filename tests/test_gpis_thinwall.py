@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gpmap3d import evaluation as ev
 from gpmap3d.gpis import GPIS, thinwall
-from gpmap3d.gpis.preprocess import check_object, training_set
 from gpmap3d.gpis.thinwall import wall_offsets
+
+from .test_gpis_real import normal_offset_points
 
 trimesh = pytest.importorskip("trimesh")
 pytest.importorskip("igl", reason="signed distances need the 'eval' extra (libigl)")
@@ -71,17 +71,12 @@ def cup(radius=0.04, height=0.08, wall=0.002):
 def test_offsets_of_a_cup_have_the_true_signed_distance_sign():
     """Every inner offset point of the 2 mm cup lies in the wall, every outer one outside."""
     mesh = cup()
-    pts, face = trimesh.sample.sample_surface(mesh, 2000, seed=0)
-    obj = check_object(pts, normals=mesh.face_normals[face])
-    data = training_set(obj, ("normals",), sphere_radius=2.0, n_sphere=0, normal_offset=0.1)
-    n = data.n_points
-    X = data.normalisation.inverse(data.X[n:])
-    sd = ev.signed_distance(X, mesh.vertices, mesh.faces)
-    inner = data.y[n:] > 0
+    _, _, data, targets, sd = normal_offset_points(mesh, 2000)
+    inner = targets > 0
     assert np.all(sd[inner] > 0) and np.all(sd[~inner] < 0)
     # Targets (∓ the offset) are the true signed distance: the offset point's nearest
     # surface is its own point (the rim's corners aside), never beyond half the wall.
-    err = np.abs(data.y[n:] * data.normalisation.scale - sd)
+    err = np.abs(targets * data.normalisation.scale - sd)
     assert np.quantile(err, 0.98) < 1e-5 and err.max() < 2e-3
 
 

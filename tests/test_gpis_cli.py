@@ -175,17 +175,26 @@ def test_benchmark_meshes_samples_each_shape_with_the_stated_noise(monkeypatch):
         def mesh(self, **options):  # variance_threshold=None: the whole surface
             return Mesh(self.pts, np.zeros((0, 3), dtype=np.int64), np.zeros(len(self.pts)))
 
+        # What the pipeline reads besides the mesh: the noise and the surface variance.
+        @property
+        def hyperparameters_(self):
+            return {"noise_std": {"points": 0.01}}
+
+        def surface_variance(self):
+            return 1.0
+
     monkeypatch.setattr(gpmap3d.gpis, "GPIS", Recorder)
     cfg = ClusterConfig(n_points=600, num_inducing=40, seed=3)
     said = []
     names, labels, meshes = benchmark_meshes(1, cfg, noise_pct=2.0, progress=said.append)
     assert names == ["box0", "cylinder0", "ellipsoid0"] and said == [f"GPIS of {n}" for n in names]
     assert labels == ["box", "cylinder", "ellipsoid"]
-    for (kw, pts), (v, _), (_, _, shape) in zip(
+    for (kw, pts), (v, _, options), (_, _, shape) in zip(
         fitted, meshes, benchmark_objects(1, seed=3), strict=True
     ):
         assert kw == {"num_inducing": 40, "seed": 3} and pts.shape == (600, 3)
         np.testing.assert_array_equal(v, pts)
+        assert options["noise_std"] == 0.01 and options["vertex_weights"].shape == (600,)
         V, F = np.asarray(shape.vertices, np.float64), np.asarray(shape.faces, np.int64)
         sq, _, _ = igl.point_mesh_squared_distance(pts, V, F)
         std = 0.02 * np.linalg.norm(shape.extents)

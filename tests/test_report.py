@@ -80,7 +80,7 @@ RENDERED = [
     ("duck_study/study.json", "duck_study/study.md", gpis_study._report),
     *(
         (f"clustering/{k}/clusters.json", f"clustering/{k}/report.md", clustering._report)
-        for k in ("generated", "objects_gpis", "objects_meshes")
+        for k in ("generated_seed0", "generated_3per_class", "objects_gpis", "objects_meshes")
     ),
 ]
 

@@ -28,7 +28,15 @@ from .blocks import BlockGrid, Chunks, decode
 from .distributed import run_in_order
 from .kernels import Grid, Kernel
 
-__all__ = ["FUSIONS", "ScanProblem", "block_increments", "cell_increments", "expert_weights"]
+__all__ = [
+    "FUSIONS",
+    "ScanProblem",
+    "block_increments",
+    "cell_increments",
+    "expert_increments",
+    "expert_weights",
+    "gpoe_normaliser",
+]
 
 #: Fusion rules of independent (cell) predictions: the BCM of Kim & Kim (2014), the
 #: robust BCM (Deisenroth & Ng 2015) and the generalised product of experts (Cao &
@@ -46,6 +54,27 @@ def expert_weights(var: torch.Tensor, prior_var: torch.Tensor, fusion: str) -> t
     if fusion == "bcm":
         return None
     return 0.5 * torch.log(prior_var / var).clamp_min_(0.0)
+
+
+def expert_increments(
+    mean: torch.Tensor, var: torch.Tensor, prior_var: torch.Tensor, fusion: str
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Each expert's weighted information increments of its cells, and its weights.
+
+    Returns ``β μ/σ²``, ``β (1/σ² − 1/σ0²)`` (shapes of ``mean``) and β
+    (:func:`expert_weights`; None for the BCM, where β = 1).
+    """
+    a, b = mean / var, 1.0 / var - 1.0 / prior_var
+    beta = expert_weights(var, prior_var, fusion)
+    if beta is not None:
+        a, b = beta * a, beta * b
+    return a, b, beta
+
+
+def gpoe_normaliser(weight_sum: torch.Tensor) -> torch.Tensor:
+    """1 / Σβ per cell for the gPoE; 0 where no expert knows anything (Σβ = 0), so those
+    cells keep the prior: no increment."""
+    return torch.where(weight_sum > 0, 1.0 / weight_sum, torch.zeros_like(weight_sum))
 
 
 @dataclasses.dataclass
@@ -176,13 +205,9 @@ def _cell_batch(
     Xb, yb, valid, _ = p.gather(idx)
     gps = localgp.fit(Xb, yb, valid, p.kernel, p.theta)
     mean, var = localgp.predict(gps, p.cells)
-    prior_var = p.kernel.variance(p.theta)
-    a, b = mean / var, 1.0 / var - 1.0 / prior_var
-    beta = expert_weights(var, prior_var, p.fusion)
-    if beta is not None:
-        a, b = beta * a, beta * b
-        if p.fusion != "gpoe":  # the gPoE's weights are normalised per block later
-            beta = None
+    a, b, beta = expert_increments(mean, var, p.kernel.variance(p.theta), p.fusion)
+    if p.fusion != "gpoe":  # the gPoE's weights are normalised per block later
+        beta = None
     jitter = float(gps.jitter.max()) if gps.jitter.numel() else 0.0
     return p.block_index(idx), a, b, beta, jitter, time.perf_counter() - t0
 
@@ -277,8 +302,7 @@ def cell_increments(p: ScanProblem, executor=None) -> tuple[torch.Tensor, torch.
         p.jitter = max(p.jitter, jitter)
         p.seconds["predict"] += seconds
     if wsum is not None:
-        # Cells no chunk knows anything about (Σβ = 0) keep the prior: no increment.
-        scale = torch.where(wsum > 0, 1.0 / wsum, torch.zeros_like(wsum))
+        scale = gpoe_normaliser(wsum)
         dxi.mul_(scale)
         dlam.mul_(scale)
     return dxi, dlam

@@ -54,7 +54,7 @@ from . import threads
 from ._validation import check_choice, check_int, check_positive
 from .blocks import CHUNKINGS, BlockGrid
 from .config import settings
-from .engine import FUSIONS, expert_weights
+from .engine import FUSIONS, expert_increments, gpoe_normaliser
 from .exceptions import InputError
 from .kernels import Hyperparameters, Kernel
 from .occupancy import default_plsc, fit_plsc, plsc
@@ -203,15 +203,11 @@ def fuse(
         Metres and m², at ``problem.xyz``.
     """
     pv = torch.tensor(float(prior_var), dtype=torch.float64)
-    a, b = mean / var, 1.0 / var - 1.0 / pv
-    beta = expert_weights(var, pv, fusion)
-    if beta is not None:
-        a, b = beta * a, beta * b
+    a, b, beta = expert_increments(mean, var, pv, fusion)
     if fusion == "gpoe":
         group = torch.as_tensor(problem.group)
         wsum = torch.zeros((int(group.max()) + 1, beta.shape[1]), dtype=torch.float64)
-        w = wsum.index_add_(0, group, beta)[group]
-        scale = torch.where(w > 0, 1.0 / w, torch.zeros_like(w))
+        scale = gpoe_normaliser(wsum.index_add_(0, group, beta))[group]
         a, b = a * scale, b * scale
     M = len(problem.xyz)
     idx = torch.as_tensor(problem.sample).clone()

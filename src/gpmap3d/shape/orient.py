@@ -83,7 +83,12 @@ def _signed_volume(V: np.ndarray, F: np.ndarray) -> float:
 
 def _winding_numbers(V: np.ndarray, F: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Winding numbers (M,) of the closed oriented surface (V, F) at points x (M, 3)
-    (solid angles of the triangles, Van Oosterom & Strackee 1983)."""
+    (solid angles of the triangles, Van Oosterom & Strackee 1983).
+
+    Written here because libigl's ``winding_number`` (the same values, to 4e-15 on a
+    sphere) is in the optional ``eval`` extra, and the default features need only the
+    base install; it runs on one probe point per closed patch, so speed does not matter.
+    """
     out = np.zeros(len(x))
     for i, p in enumerate(x):
         a, b, c = V[F[:, 0]] - p, V[F[:, 1]] - p, V[F[:, 2]] - p

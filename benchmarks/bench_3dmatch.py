@@ -79,6 +79,8 @@ def scores(vertices: np.ndarray, ref: np.ndarray, tol: float = 0.02) -> dict:
 
 def gp_run(frames, args, train: bool) -> dict:
     grid = dict(resolution=args.resolution, block_size=args.block, gap=args.gap)
+    if args.fusion:
+        grid["fusion"] = args.fusion
     m = GPMap(**grid)
     out: dict = {}
     scaled = Hyperparameters.for_grid(args.resolution, args.block, args.gap)
@@ -139,6 +141,7 @@ def main(argv=None) -> int:
         action="store_true",
         help="choose G by held-out occupancy log-loss (fit_hyperparameters' select_gradient)",
     )
+    ap.add_argument("--fusion", default=None, help="GPMap's fusion rule (default: the map's)")
     ap.add_argument("--stride", type=int, default=6)
     ap.add_argument("--ref-stride", type=int, default=2)
     ap.add_argument("--resolution", type=float, default=0.02)

@@ -6,7 +6,8 @@ Usage::
         [--variants '[{}, {"fusion": "bcm", "chunking": "random"}]']
 
 The bunny protocol (bun000/090/180/270, seeded 10%, 2 mm cells, 2 cm blocks, the paper's
-hyperparameters, one origin per scan). For every variant of ``GPMap`` keyword arguments
+hyperparameters, one origin per scan; ``--trained``: the map's own scale-aware start and
+``fit_hyperparameters`` at its defaults instead). For every variant of ``GPMap`` keyword arguments
 (default: the table of the README's "How the defaults were chosen") it prints, on the
 142,885 band cells within 1 cm of the zippered mesh: occupancy AUC / F1 / Brier with the
 map's own PLSC and with α = 1000, β = 0 fixed; the 95% coverage and NLPD of the true
@@ -59,16 +60,26 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="../shared/data/stanford_bunny")
     ap.add_argument("--variants", default=None, help="JSON list of GPMap keyword dicts")
+    ap.add_argument(
+        "--trained",
+        action="store_true",
+        help="train from the map's own start (fit_hyperparameters) instead of the paper's values",
+    )
     args = ap.parse_args(argv)
     data = prepare(BunnyConfig(data=args.data, out=""))
     variants = VARIANTS if args.variants is None else json.loads(args.variants)
     for kw in variants:
-        m = GPMap(0.002, 0.02, hyperparameters=PAPER["hyperparameters"], **kw)
+        if args.trained:
+            scans = [(scan.points, scan.origins) for scan in data.scans]
+            m = GPMap(0.002, 0.02, **kw).fit_hyperparameters(scans)
+        else:
+            m = GPMap(0.002, 0.02, hyperparameters=PAPER["hyperparameters"], **kw)
         t0 = time.perf_counter()
         for scan in data.scans:
             m.update(scan.points, scan.origins)
         seconds = time.perf_counter() - t0
-        row = {"variant": kw, "update_seconds": seconds, **score(m, data)}
+        row = {"variant": kw, "trained": args.trained, "update_seconds": seconds}
+        row.update(hyperparameters=m.hyperparameters, **score(m, data))
         print(json.dumps(row, default=float), flush=True)
     return 0
 

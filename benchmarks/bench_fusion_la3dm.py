@@ -22,11 +22,21 @@ maps with the result: the defaults, and the choice of G by held-out occupancy lo
 
     .venv/bin/python benchmarks/bench_fusion_la3dm.py \
         '[{"fit": {}}, {"fit": {"select_gradient": true}}]'
+
+Every row also prints ``"ceiling"``: the held-out AUC of the best classifier of the
+field's (mean, log variance) pair, a gradient-boosted tree fitted and scored by 4-fold
+cross-validation on the held-out labels themselves (an oracle no user has). It bounds
+what any calibration of that field (PLSC or richer) can reach.
 """
 
 import json
 import sys
 import time
+
+import numpy as np
+from sklearn.ensemble import HistGradientBoostingClassifier
+from sklearn.metrics import roc_auc_score
+from sklearn.model_selection import cross_val_predict
 
 from gpmap3d import GPMap
 from gpmap3d import evaluation as ev
@@ -68,6 +78,11 @@ for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
         m.update(s.points, s.origins)
     sec = time.perf_counter() - t
     s0 = ev.occupancy_scores(m.occupancy(xyz), labels)
+    mean, var = m.predict(xyz)
+    features = np.c_[mean, np.log(np.maximum(var, 1e-30))]
+    oracle = HistGradientBoostingClassifier(random_state=0)
+    q = cross_val_predict(oracle, features, labels, cv=4, method="predict_proba")[:, 1]
+    ceiling = roc_auc_score(labels, q)
     a, b = m.occupancy_alpha, m.occupancy_beta
     m.fit_occupancy(cal_xyz, cal_labels)
     s1 = ev.occupancy_scores(m.occupancy(xyz), labels)
@@ -83,6 +98,7 @@ for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
                     round(a, 2),
                     round(b, 3),
                 ],
+                "ceiling": round(float(ceiling), 4),
                 "labels_cal": [
                     round(s1.auc, 4),
                     round(s1.f1, 4),

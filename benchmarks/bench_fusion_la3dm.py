@@ -50,6 +50,7 @@ held = [within_range(s, cfg.max_range) for i, s in enumerate(scans, 1) if i in c
 gp_scans = [within_range(scans[i - 1], cfg.max_range) for i in numbers]
 xyz, labels = heldout_labels(held, 2 * cfg.resolution, seed=cfg.seed)
 cal_xyz, cal_labels = heldout_labels(gp_scans, 2 * cfg.resolution, seed=cfg.seed + 1)
+GRID = {"resolution": 0.1, "block_size": 1.0, "gap": 0.1}  # a variant's "gap" replaces 0.1
 hp = {"sigma_f": 0.2115, "ell_m": 2.055, "ell_s": 2.148, "noise_std": 0.0317}
 for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
     kw = dict(kw)
@@ -58,7 +59,7 @@ for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
     if fit_options is not None:
         t = time.perf_counter()
         fit = (
-            GPMap(resolution=0.1, block_size=1.0, gap=0.1, **kw)
+            GPMap(**{**GRID, **kw})
             .fit_hyperparameters(
                 [(s.points, s.origins) for s in gp_scans], max_blocks=256, **fit_options
             )
@@ -72,7 +73,7 @@ for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
             "selection": fit.gradient_selection,
         }
     options = {"hyperparameters": hp, **{k: v for k, v in kw.items() if k != "fit"}}
-    m = GPMap(resolution=0.1, block_size=1.0, gap=0.1, **options)
+    m = GPMap(**{**GRID, **options})
     t = time.perf_counter()
     for s in gp_scans:
         m.update(s.points, s.origins)

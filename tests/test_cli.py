@@ -83,9 +83,10 @@ def test_parser_map_defaults_are_the_gpmap_defaults():
     }
     for argv, cap in ((["map", "s.ply"], ref.max_points_per_gp), (["demo"], ref.max_points_per_gp)):
         a = parser().parse_args([*argv, "--out", "o"])
-        got = (a.resolution, a.block_size, a.kernel, a.gap, a.update, a.fusion, a.chunking)
-        # dtype None: the map's own default (float32 for cell updates)
-        got += (a.seed, a.device, str(GPMap(**map_params(a)).dtype).removeprefix("torch."))
+        built = GPMap(**map_params(a))
+        # gap and dtype None: the map's own defaults (half a cell; float32 for cell updates)
+        got = (a.resolution, a.block_size, a.kernel, built.gap, a.update, a.fusion, a.chunking)
+        got += (a.seed, a.device, str(built.dtype).removeprefix("torch."))
         want = (ref.resolution, ref.block_size, ref.kernel.spec, ref.gap, ref.update_mode)
         want += (ref.fusion, ref.chunking)
         want += (ref.seed, str(ref.device), str(ref.dtype).removeprefix("torch."))

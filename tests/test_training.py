@@ -280,7 +280,9 @@ def test_gpmap_fit_hyperparameters(small_scans):
     assert fit.gradient_selection is None
     assert fit.n_blocks <= 64 and fit.n_points > 0
     lo, hi = fit.bounds["noise_std"]
-    assert (lo, hi) == pytest.approx((1e-6, 5e-4))  # gap/1000 .. gap/2 with the 1 mm gap
+    # gap/1000 .. gap/2 with the default gap, half a cell
+    assert m.gap == RES / 2
+    assert (lo, hi) == pytest.approx((m.gap / 1000, m.gap / 2))
     assert lo <= fit.hyperparameters["noise_std"] <= hi * (1 + 1e-9)
     # Starts differ in the noise only: the start's, the scale-aware one's, x0.1 and x10;
     # the one continued has the highest log marginal likelihood on the held-out quarter

@@ -54,3 +54,23 @@ def test_fit_is_scale_equivariant_and_the_scaled_map_meshes(scene, small_scans):
     for p, o in small_scans:
         bunny.update(p * SCALE, o * SCALE)
     assert len(bunny.mesh().faces) < len(mesh.faces) / 10
+
+
+def test_default_map_is_scale_free(small_scans):
+    """At its defaults (gap half a cell, hyperparameters for the grid) a map of a scene
+    scaled by s is the map of the scene scaled by s: means × s, variances × s². The old
+    fixed 1 mm gap broke this (the virtual points did not move with the scene)."""
+    assert GPMap().gap == 0.001  # the paper's gap at the paper's cells
+    assert GPMap(0.1, 1.0).gap == pytest.approx(0.05)
+    maps = []
+    for s in (1.0, SCALE):
+        m = GPMap(RES * s, BLOCK * s, dtype="float64")
+        assert m.gap == pytest.approx(RES * s / 2)
+        for p, o in small_scans:
+            m.update(p * s, o * s)
+        maps.append(m)
+    small, big = maps
+    c = small.cells()
+    mean, var = big.predict(c.xyz * SCALE)
+    np.testing.assert_allclose(mean, SCALE * c.mean, rtol=1e-6, atol=1e-9 * SCALE)
+    np.testing.assert_allclose(var, SCALE**2 * c.var, rtol=1e-6)

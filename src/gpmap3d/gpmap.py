@@ -75,8 +75,9 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         :meth:`Hyperparameters.for_grid <gpmap3d.hyperparameters.Hyperparameters.for_grid>`:
         the paper's bunny values (0.1078, 0.05894, 0.06704, 2.616e-4 at 2 mm cells,
         2 cm blocks, 1 mm gap) scaled to the grid.
-    gap : float
-        Distance from each hit to its virtual empty point, metres (default 0.001).
+    gap : float, optional
+        Distance from each hit to its virtual empty point, metres. Default half a cell,
+        the paper's ratio (1 mm at 2 mm cells), so that the map stays scale-free.
     max_points_per_gp : int or None
         Largest local GP; larger extended blocks are split at random into balanced
         chunks fused by the BCM (default 100). None keeps every extended block whole.
@@ -136,7 +137,7 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         block_size: float = 0.02,
         kernel: str | Kernel = "matern32*sparse",
         hyperparameters: Mapping[str, float] | Hyperparameters | None = None,
-        gap: float = 0.001,
+        gap: float | None = None,
         max_points_per_gp: int | None = 100,
         update: str = "cell",
         seed: int = 0,
@@ -152,7 +153,7 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
     ) -> None:
         self.grid = BlockGrid(resolution, block_size)
         self.kernel = make_kernel(kernel)
-        self.gap = check_positive(gap, "gap")
+        self.gap = check_positive(self.grid.resolution / 2 if gap is None else gap, "gap")
         # Missing values come from the paper's bunny values scaled to this grid.
         base = Hyperparameters.for_grid(self.grid.resolution, self.grid.block_size, self.gap)
         if not isinstance(hyperparameters, Hyperparameters):

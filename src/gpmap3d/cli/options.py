@@ -226,7 +226,7 @@ def map_options(p: argparse.ArgumentParser, **overrides: Any) -> None:
             type=positive,
             help=text + " (default: scaled to the grid, Hyperparameters.for_grid)",
         )
-    opt("gap", "hit-to-empty-point distance, m", type=positive)
+    opt("gap", "hit-to-empty-point distance, m; None: half a cell", type=positive)
     opt("max_points_per_gp", "largest local GP, or 'none'", type=cap)
     opt("update", "BCM update", choices=("cell", "block"))
     opt("fusion", "fusion of the chunks' predictions", choices=FUSIONS)

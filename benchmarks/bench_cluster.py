@@ -220,6 +220,7 @@ def scanned(data: Path, out: Path) -> dict:
         held = [f for f in labels if f not in TUNE]
         res[name] = {
             "all": j["scores"],
+            "tune": _subset_scores(j, TUNE),
             "held_out": _subset_scores(j, held),
             "seconds": time.perf_counter() - t0,
         }

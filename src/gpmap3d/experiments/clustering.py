@@ -34,7 +34,17 @@ __all__ = [
 
 @dataclasses.dataclass
 class ClusterConfig:
-    """Settings of the clustering pipeline."""
+    """Settings of the clustering pipeline.
+
+    ``num_inducing`` (default 300; at most the object's points; None: GPIS's own
+    default ``min(1000, N // 3)``) is the GPIS's inducing count. At 200 the scanned red
+    bowl's mesh (1,500 samples, 0.5 mm noise) had ghost blobs: vertex error 10.9 mm mean,
+    48 mm at the 95th percentile, against 3.0 / 8.6 mm at 300 and 1.2 / 3.1 mm at 500.
+    From 400 on, a single view with 1% noise becomes a thin shell hugging its points,
+    which reads as seen on both sides: the realistic generated benchmark's tuning seed 1
+    fell from ARI 1.0 to 0.51. So 300, chosen on the tuning objects and seeds
+    (``docs/clustering/README.md``).
+    """
 
     n_clusters: int | None = None
     bandwidth: float | str = "median"
@@ -44,7 +54,7 @@ class ClusterConfig:
     compression: float | None = DEFAULT_COMPRESSION
     n_points: int = 1500
     sample_noise: float = 0.0
-    num_inducing: int = 200
+    num_inducing: int | None = 300
     seed: int = 0
     pictures: bool = True
 
@@ -151,11 +161,19 @@ def benchmark_meshes(
 
 def gpis_mesh(points: np.ndarray, cfg: ClusterConfig) -> tuple[np.ndarray, np.ndarray, dict]:
     """GPIS mesh (vertices, faces) of one object's points, the whole surface, and the
-    feature options it implies: which vertices were seen, and the scan's noise."""
+    feature options it implies: which vertices were seen, and the scan's noise.
+
+    The noise is the GPIS likelihood's (plane fits). A sensor-noise estimate on each
+    point's own side of thin walls (quadric fits; red bowl 0.96 mm for 0.5 mm added,
+    against 2.9 mm) was tried in its place: it kept the real scans at ARI 0.753 but took
+    the six older meshes through GPIS from 0.444 to 0.074, so it was not kept
+    (``docs/clustering/README.md``).
+    """
     from ..gpis import GPIS
     from ..shape.features import seen_weights
 
-    g = GPIS(num_inducing=min(cfg.num_inducing, len(points)), seed=cfg.seed).fit(points)
+    m = None if cfg.num_inducing is None else min(cfg.num_inducing, len(points))
+    g = GPIS(num_inducing=m, seed=cfg.seed).fit(points)
     # The whole surface (curvatures need no holes): variance_threshold=None, not the
     # default "auto", which cuts 331 of the teddy's 46,328 faces at 1,500 points.
     v, f, var = g.mesh(variance_threshold=None)

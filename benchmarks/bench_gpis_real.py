@@ -11,9 +11,11 @@ points only, normals estimated); Open3D's Poisson (``baselines.poisson_mesh``, d
 its normals oriented by the true face normals, its best case) on the same points.
 Accuracy (GPIS / Poisson vertices → true mesh) and completeness (true mesh → them), mean
 and median, as % of the true mesh's bounding-box diagonal (``evaluation.surface_scores``),
-and seconds (GPIS: wall and CPU seconds of fit plus mesh; CPU time is what a shared
-machine does not inflate). Objects marked ``tune`` were used while choosing the defaults; the others
-(``held-out``) were not looked at until the end.
+and seconds (GPIS: wall and CPU seconds of fit plus mesh, the median of ``--repeats``
+runs, default 3; CPU time is what a shared machine does not inflate; the 1-minute load
+average before and after each object is in ``results.json``). Objects marked ``tune``
+were used while choosing the defaults; the others (``held-out``) were not looked at
+until the end.
 
 ``--views`` adds the partial-view study: a single depth view (64×64 rays) of each object,
 GPIS of the seen points, and the mean posterior standard deviation at true-surface
@@ -74,14 +76,33 @@ def scores(V, F, mesh) -> dict:
     }
 
 
+def loadavg() -> float:
+    """The 1-minute load average (NaN where /proc/loadavg is absent)."""
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
 def run_object(name: str, path: Path, args) -> dict:
     mesh, pts, normals = load(path, args.points, args.noise, args.seed)
-    t0, c0 = time.perf_counter(), time.process_time()
-    g = GPIS(seed=args.seed).fit(pts)
-    m = g.mesh()
-    gpis_s, gpis_cpu = time.perf_counter() - t0, time.process_time() - c0
+    walls, cpus, loads = [], [], [loadavg()]
+    for _ in range(args.repeats):  # the same seeded fit each time: only the clock differs
+        t0, c0 = time.perf_counter(), time.process_time()
+        g = GPIS(seed=args.seed).fit(pts)
+        m = g.mesh()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    loads.append(loadavg())
     row = {"object": name, "split": "tune" if name in TUNE else "held-out"}
-    row["gpis"] = {**scores(m.vertices, m.faces, mesh), "seconds": gpis_s, "cpu_seconds": gpis_cpu}
+    row["gpis"] = {
+        **scores(m.vertices, m.faces, mesh),
+        "seconds": float(np.median(walls)),
+        "cpu_seconds": float(np.median(cpus)),
+        "seconds_runs": walls,
+        "cpu_seconds_runs": cpus,
+        "loadavg_before_after": loads,
+    }
     row["gpis"]["vertex_std_median_mm"] = float(np.sqrt(np.median(m.vertex_variance)) * 1e3)
     try:
         from gpmap3d.baselines.poisson import poisson_mesh
@@ -134,39 +155,44 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=3000)
     ap.add_argument("--noise", type=float, default=1e-3, help="metres (default 1 mm)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=3, help="timed GPIS runs (median)")
     ap.add_argument("--views", action="store_true", help="also run the partial-view study")
     ap.add_argument("--no-progress", action="store_true", help="print the table only")
     args = ap.parse_args(argv)
     names = args.objects.split(",") if args.objects else None
     say = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
-    rows, views = [], []
-    print(
+    rows, views, lines = [], [], []
+
+    def emit(text: str) -> None:
+        print(text, flush=True)
+        lines.append(text)
+
+    emit(
         "| object | split | GPIS acc mean / median (%) | GPIS comp mean / median (%) | GPIS s "
         "| GPIS CPU s | Poisson acc mean / median (%) | Poisson comp mean / median (%) "
         "| Poisson s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    emit("|---|---|---|---|---|---|---|---|---|")
     for name, path in objects(Path(args.data), names):
         say(f"{name} ...")
         r = run_object(name, path, args)
         rows.append(r)
         g, p = r["gpis"], r["poisson"] or {}
 
-        print(
+        emit(
             f"| {name} | {r['split']} | {cell(g, 'accuracy')} | {cell(g, 'completeness')} | "
             f"{g['seconds']:.1f} | {g['cpu_seconds']:.1f} | {cell(p, 'accuracy')} | "
             f"{cell(p, 'completeness')} | "
-            f"{p.get('seconds', float('nan')):.1f} |",
-            flush=True,
+            f"{p.get('seconds', float('nan')):.1f} |"
         )
         if args.views:
             say(f"{name}: one depth view ...")
             views.append(run_view(name, path, args))
     if views:
-        print("\n| object | view points | mean std seen (mm) | mean std unseen (mm) | ratio |")
-        print("|---|---|---|---|---|")
+        emit("\n| object | view points | mean std seen (mm) | mean std unseen (mm) | ratio |")
+        emit("|---|---|---|---|---|")
         for v in views:
-            print(
+            emit(
                 f"| {v['object']} | {v['view_points']} | {v['std_seen_mm']:.2f} | "
                 f"{v['std_unseen_mm']:.2f} | {v['ratio']:.1f} |"
             )
@@ -176,6 +202,7 @@ def main(argv=None) -> int:
         (out / "results.json").write_text(
             json.dumps({"machine": describe(), "objects": rows, "views": views}, indent=2)
         )
+        (out / "table.md").write_text("\n".join(lines) + "\n")
     return 0
 
 

@@ -14,21 +14,32 @@ We write this on the project's kernels and Cholesky ladder rather than use GPyTo
 default it switches silently to iterative (CG / Lanczos) solvers above 800 points,
 which this project does not allow. The tests check this code against GPyTorch's SGPR
 and against the exact GP (Z = X).
+
+Without gradients (the posterior of an untrained fit, and every prediction) the Matérn
+and SE kernels are evaluated fused and cache-blocked (:func:`cross_covariance`,
+:func:`kernel_mean`; the mean never stores k(Z, X*)), on the worker threads of
+:mod:`gpmap3d.threads`, and ``AAᵀ`` is a symmetric rank-k update. The factorisations and
+triangular solves are unchanged: ``B`` is still formed from ``A`` (from
+``Lm⁻¹ (Kmn Λ⁻¹ Knm) Lm⁻ᵀ`` it was 0.2 CPU-s faster on the butter box but moved the
+posterior variance by 4e-6 relative), and the variance keeps its two float64 solves.
+``tests/test_gpis_fast.py`` checks the fast paths against closed forms and the
+differentiable path.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import torch
 
+from .. import threads
 from ..config import settings
 from ..kernels import Kernel
 from ..localgp import cholesky_jitter
 
-__all__ = ["SGPRState", "cross_covariance", "sgpr_bound", "sgpr_predict"]
+__all__ = ["BLOCK", "SGPRState", "cross_covariance", "kernel_mean", "sgpr_bound", "sgpr_predict"]
 
 
 @dataclasses.dataclass
@@ -70,16 +81,17 @@ def sgpr_bound(
     Kmm = kernel(Z[None], Z[None], theta)[0]  # (m, m)
     Lm, jitter = cholesky_jitter(Kmm[None], what="inducing covariance")
     Lm = Lm[0]
-    Kmn = kernel(Z[None], X[None], theta)[0]  # (m, n)
+    Kmn = cross_covariance(kernel, Z, X, theta)  # (m, n)
     sigma = torch.sqrt(noise_var)
-    A = torch.linalg.solve_triangular(Lm, Kmn, upper=False) / sigma  # (m, n)
-    B = A @ A.T + torch.eye(A.shape[0], dtype=A.dtype, device=A.device)
+    A = torch.linalg.solve_triangular(Lm, Kmn / sigma, upper=False)  # (m, n)
+    AAt = _gram(A)
+    B = AAt + torch.eye(A.shape[0], dtype=A.dtype, device=A.device)
     LB, jitter_b = cholesky_jitter(B[None], what="SGPR B matrix")
     LB = LB[0]
     yw = y / sigma
     c = torch.linalg.solve_triangular(LB, (A @ yw)[:, None], upper=False)[:, 0]
     k_diag = kernel.variance(theta).expand(n)
-    trace = (k_diag / noise_var).sum() - (A * A).sum()
+    trace = (k_diag / noise_var).sum() - torch.diagonal(AAt).sum()
     bound = (
         -0.5 * n * math.log(2 * math.pi)
         - torch.log(sigma).sum()
@@ -96,26 +108,162 @@ def sgpr_bound(
     return bound, state
 
 
-def cross_covariance(
-    kernel: Kernel, Z: torch.Tensor, Xq: torch.Tensor, theta: Mapping[str, torch.Tensor]
-) -> torch.Tensor:
-    """k(Z, Xq) (m, Q) for prediction (no gradients), distances by one matrix product.
+def _gram(A: torch.Tensor) -> torch.Tensor:
+    """``A Aᵀ`` (m, m) of ``A`` (m, n).
 
-    For the stationary kernels (Matérn, SE) of a GPIS the inputs are normalised (within a
-    few units of the origin), so ``r² = |z|² + |x|² − 2 z·x`` loses at most ~1e-15 of
-    them; computing ``r`` that way (a GEMM) instead of from coordinate differences
-    (``torch.cdist`` without matrix products) made the mesh's mean evaluations about
-    twice as fast. Other kernels use their own evaluation.
+    On the CPU without gradients by NumPy, whose ``a @ a.T`` is a symmetric rank-k update
+    (half the products of torch's general one; measured 0.31 against 0.43 CPU-s for
+    m = 1,000, n = 9,064 on the 2-core machine); the result is the same to rounding and
+    exactly symmetric.
+    """
+    if A.device.type != "cpu" or (torch.is_grad_enabled() and A.requires_grad):
+        return A @ A.T
+    a = A.detach().numpy()
+    return torch.from_numpy(a @ a.T)
+
+
+#: Queries per block of the fused kernel evaluations: a block of ``BLOCK × m`` values
+#: (1 MB for m = 1,000 in float32) stays in the cache through its element-wise passes.
+#: Measured on the 2-core machine (1,000 inducing inputs, 90,000 queries, float32, one
+#: thread): 0.45 CPU-s at 256, 0.58 at 1,024, 1.85 at 16,384 (the unfused formulas in
+#: 16,384-query chunks: 2.37).
+BLOCK = 256
+
+#: Queries per work item of the pool (:func:`gpmap3d.threads.ordered`): each item runs
+#: its blocks on one thread with one intra-op thread (blocks this small are slower when
+#: every operator forks and joins an OpenMP team, above all on a shared machine).
+SPAN = 4096
+
+
+def _in_spans(n: int, fn: Callable[[int, int], None]) -> None:
+    """``fn(i, j)`` for the query ranges ``[i, j)`` of :data:`SPAN`, on the worker threads.
+
+    Each range writes its own rows of the output, so the result does not depend on the
+    thread count.
+    """
+    spans = [(i, min(i + SPAN, n)) for i in range(0, n, SPAN)]
+    with threads.intra_op(1):
+        for _ in threads.ordered(lambda ij: fn(*ij), spans, threads.worker_count()):
+            pass
+
+
+def _stationary(kernel: Kernel, theta: Mapping[str, torch.Tensor]) -> tuple[str, float] | None:
+    """``(name, scale)`` of a Matérn or SE kernel without gradients, else None.
+
+    ``scale`` multiplies the coordinates so that ``s = scale × r`` is the kernel's own
+    variable: ``√5 r/ℓ`` (Matérn 5/2), ``√3 r/ℓ`` (Matérn 3/2), ``r/(√2 ℓ)`` (SE).
     """
     from ..kernels import Matern32, Matern52, SquaredExponential
 
-    if not isinstance(kernel, (Matern32, Matern52, SquaredExponential)) or torch.is_grad_enabled():
+    if torch.is_grad_enabled():
+        return None
+    ell = float(theta["ell_m"]) if "ell_m" in theta else 0.0
+    if type(kernel) is Matern52:
+        return "matern52", math.sqrt(5.0) / ell
+    if type(kernel) is Matern32:
+        return "matern32", math.sqrt(3.0) / ell
+    if type(kernel) is SquaredExponential:
+        return "se", 1.0 / (math.sqrt(2.0) * ell)
+    return None
+
+
+def _correlation_block(name: str, s2: torch.Tensor) -> torch.Tensor:
+    """Correlation from squared scaled distances ``s2`` (overwritten; any shape), in place.
+
+    Four to six passes over the block: Matérn 5/2 ``(1 + s + s²/3) e^{−s}``, Matérn 3/2
+    ``(1 + s) e^{−s}``, SE ``e^{−s²}``.
+    """
+    s2.clamp_(min=0.0)
+    if name == "se":
+        return s2.neg_().exp_()
+    s = s2.sqrt()
+    if name == "matern32":
+        e = torch.neg(s, out=s2).exp_()
+        return torch.addcmul(e, e, s, out=e)  # (1 + s) e
+    poly = torch.add(s, s2, alpha=1.0 / 3.0, out=s2)  # s + s²/3
+    e = s.neg_().exp_()
+    return torch.addcmul(e, e, poly, out=poly)  # (1 + poly) e
+
+
+class _Scaled:
+    """Inducing inputs and queries scaled into the kernel's variable, with their norms."""
+
+    def __init__(self, Z: torch.Tensor, Xq: torch.Tensor, scale: float) -> None:
+        self.Z = Z * scale  # (m, 3)
+        self.X = Xq * scale  # (Q, 3)
+        self.zz = (self.Z * self.Z).sum(1)  # (m,)
+        self.xx = (self.X * self.X).sum(1)  # (Q,)
+
+    def s2(self, i: int, j: int, out: torch.Tensor | None = None) -> torch.Tensor:
+        """Squared scaled distances (j − i, m) of queries ``i:j``, by one matrix product."""
+        base = self.xx[i:j, None] + self.zz[None, :]
+        return torch.addmm(base, self.X[i:j], self.Z.T, beta=1.0, alpha=-2.0, out=out)
+
+
+def cross_covariance(
+    kernel: Kernel, Z: torch.Tensor, Xq: torch.Tensor, theta: Mapping[str, torch.Tensor]
+) -> torch.Tensor:
+    """k(Z, Xq) (m, Q) for prediction, as the transpose of a contiguous (Q, m) tensor.
+
+    For the stationary kernels (Matérn, SE) of a GPIS without gradients, distances come
+    from one matrix product, ``r² = |z|² + |x|² − 2 z·x``: the inputs are normalised
+    (within a few units of the origin), so this loses at most ~1e-15 of them, and the
+    kernels are smooth at ``r = 0`` (an error ``δ`` in ``r²`` changes the correlation by
+    about ``δ``, not ``√δ``). The values are formed :data:`BLOCK` queries at a time, in
+    the cache (:func:`_correlation_block`). Other kernels, or with gradients, use
+    their own evaluation.
+    """
+    fused = _stationary(kernel, theta)
+    if fused is None:
         return kernel(Z[None], Xq[None], theta)[0]
-    r2 = torch.addmm(
-        (Z * Z).sum(1)[:, None] + (Xq * Xq).sum(1)[None, :], Z, Xq.T, beta=1.0, alpha=-2.0
-    )
-    r = r2.clamp_(min=0.0).sqrt_()
-    return kernel.correlation_(r, theta).mul_(theta["sigma_f"] ** 2)
+    name, scale = fused
+    sc = _Scaled(Z, Xq, scale)
+    out = torch.empty(len(Xq), len(Z), dtype=Z.dtype, device=Z.device)  # (Q, m)
+    k0 = kernel.variance(theta)
+
+    def rows(i: int, j: int) -> None:
+        for a in range(i, j, BLOCK):
+            b = min(a + BLOCK, j)
+            _correlation_block(name, sc.s2(a, b, out=out[a:b])).mul_(k0)
+
+    _in_spans(len(Xq), rows)
+    return out.T
+
+
+def kernel_mean(
+    kernel: Kernel,
+    Z: torch.Tensor,
+    w: torch.Tensor,
+    Xq: torch.Tensor,
+    theta: Mapping[str, torch.Tensor],
+) -> torch.Tensor:
+    """``k(Xq, Z) @ w`` (Q,) without storing k(Xq, Z): the posterior mean's one product.
+
+    Stationary kernels without gradients evaluate :data:`BLOCK` queries at a time (the
+    block stays in the cache; σ_f² is folded into ``w``), as :func:`cross_covariance`.
+    """
+    fused = _stationary(kernel, theta)
+    if fused is None:
+        return cross_covariance(kernel, Z, Xq, theta).T @ w
+    name, scale = fused
+    sc = _Scaled(Z, Xq, scale)
+    ws = w * kernel.variance(theta)
+    mean = torch.empty(len(Xq), dtype=Z.dtype, device=Z.device)
+
+    def rows(i: int, j: int) -> None:
+        buf = torch.empty(min(BLOCK, j - i), len(Z), dtype=Z.dtype, device=Z.device)
+        for a in range(i, j, BLOCK):
+            b = min(a + BLOCK, j)
+            block = _correlation_block(name, sc.s2(a, b, out=buf[: b - a]))
+            torch.mv(block, ws, out=mean[a:b])
+
+    _in_spans(len(Xq), rows)
+    return mean
+
+
+def _sum_of_squares(t: torch.Tensor) -> torch.Tensor:
+    """``(t * t).sum(0)``, squaring ``t`` in place when no gradient needs it (no temporary)."""
+    return (t * t if t.requires_grad else t.square_()).sum(0)
 
 
 def sgpr_predict(
@@ -126,14 +274,14 @@ def sgpr_predict(
     With ``variance=False`` only the mean is computed (O(m Q) instead of O(m² Q)) and
     None is returned for the variance.
     """
+    if not variance:
+        return kernel_mean(state.kernel, state.Z, state.w, Xq, state.theta), None
     Kmq = cross_covariance(state.kernel, state.Z, Xq, state.theta)  # (m, Q)
     mean = Kmq.T @ state.w
-    if not variance:
-        return mean, None
     # The variance by triangular solves, not by a precomputed Kmm⁻¹ − (Kmm + KΛ⁻¹K)⁻¹:
     # that form cancels digits of k** near the data, where the variance is smallest.
     t1 = torch.linalg.solve_triangular(state.Lm, Kmq, upper=False)
     t2 = torch.linalg.solve_triangular(state.LB, t1, upper=False)
     k0 = state.kernel.variance(state.theta)
-    var = (k0 - (t1 * t1).sum(0) + (t2 * t2).sum(0)).clamp(settings.variance_floor * k0, k0)
+    var = (k0 - _sum_of_squares(t1) + _sum_of_squares(t2)).clamp(settings.variance_floor * k0, k0)
     return mean, var

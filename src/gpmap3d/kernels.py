@@ -213,10 +213,11 @@ class Matern52(Kernel):
         return (1.0 + a + a * a / 3.0) * torch.exp(-a)
 
     def correlation_(self, r, theta):
+        # One temporary (e); the polynomial and the product overwrite r.
         a = r.mul_(math.sqrt(5.0) / theta["ell_m"])
         e = torch.neg(a).exp_()
-        poly = (a * a).mul_(1.0 / 3.0).add_(a).add_(1.0)
-        return poly.mul_(e)
+        poly = torch.addcmul(a, a, a, value=1.0 / 3.0, out=a)  # a + a²/3
+        return torch.addcmul(e, e, poly, out=poly)  # (1 + a + a²/3) e
 
 
 class SquaredExponential(Kernel):

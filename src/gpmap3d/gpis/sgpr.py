@@ -147,57 +147,30 @@ def _in_spans(n: int, fn: Callable[[int, int], None]) -> None:
             pass
 
 
-def _stationary(kernel: Kernel, theta: Mapping[str, torch.Tensor]) -> tuple[str, float] | None:
-    """``(name, scale)`` of a Matérn or SE kernel without gradients, else None.
-
-    ``scale`` multiplies the coordinates so that ``s = scale × r`` is the kernel's own
-    variable: ``√5 r/ℓ`` (Matérn 5/2), ``√3 r/ℓ`` (Matérn 3/2), ``r/(√2 ℓ)`` (SE).
-    """
+def _fused(kernel: Kernel) -> bool:
+    """Whether :func:`cross_covariance` and :func:`kernel_mean` evaluate ``kernel`` by
+    blocks of distances from one matrix product: the Matérn and SE kernels, without
+    gradients (the kernel's own in-place :meth:`~gpmap3d.kernels.Kernel.correlation_`
+    then turns each block into correlations)."""
     from ..kernels import Matern32, Matern52, SquaredExponential
 
-    if torch.is_grad_enabled():
-        return None
-    ell = float(theta["ell_m"]) if "ell_m" in theta else 0.0
-    if type(kernel) is Matern52:
-        return "matern52", math.sqrt(5.0) / ell
-    if type(kernel) is Matern32:
-        return "matern32", math.sqrt(3.0) / ell
-    if type(kernel) is SquaredExponential:
-        return "se", 1.0 / (math.sqrt(2.0) * ell)
-    return None
+    return not torch.is_grad_enabled() and type(kernel) in (Matern32, Matern52, SquaredExponential)
 
 
-def _correlation_block(name: str, s2: torch.Tensor) -> torch.Tensor:
-    """Correlation from squared scaled distances ``s2`` (overwritten; any shape), in place.
+class _Norms:
+    """Inducing inputs and queries with their squared norms, for block distances."""
 
-    Four to six passes over the block: Matérn 5/2 ``(1 + s + s²/3) e^{−s}``, Matérn 3/2
-    ``(1 + s) e^{−s}``, SE ``e^{−s²}``.
-    """
-    s2.clamp_(min=0.0)
-    if name == "se":
-        return s2.neg_().exp_()
-    s = s2.sqrt()
-    if name == "matern32":
-        e = torch.neg(s, out=s2).exp_()
-        return torch.addcmul(e, e, s, out=e)  # (1 + s) e
-    poly = torch.add(s, s2, alpha=1.0 / 3.0, out=s2)  # s + s²/3
-    e = s.neg_().exp_()
-    return torch.addcmul(e, e, poly, out=poly)  # (1 + poly) e
+    def __init__(self, Z: torch.Tensor, Xq: torch.Tensor) -> None:
+        self.Z, self.X = Z, Xq  # (m, 3), (Q, 3)
+        self.zz = (Z * Z).sum(1)  # (m,)
+        self.xx = (Xq * Xq).sum(1)  # (Q,)
 
-
-class _Scaled:
-    """Inducing inputs and queries scaled into the kernel's variable, with their norms."""
-
-    def __init__(self, Z: torch.Tensor, Xq: torch.Tensor, scale: float) -> None:
-        self.Z = Z * scale  # (m, 3)
-        self.X = Xq * scale  # (Q, 3)
-        self.zz = (self.Z * self.Z).sum(1)  # (m,)
-        self.xx = (self.X * self.X).sum(1)  # (Q,)
-
-    def s2(self, i: int, j: int, out: torch.Tensor | None = None) -> torch.Tensor:
-        """Squared scaled distances (j − i, m) of queries ``i:j``, by one matrix product."""
+    def r(self, i: int, j: int, out: torch.Tensor | None = None) -> torch.Tensor:
+        """Distances (j − i, m) of queries ``i:j``: ``|x|² + |z|² − 2 x·z`` by one matrix
+        product, clamped at 0, square-rooted in place."""
         base = self.xx[i:j, None] + self.zz[None, :]
-        return torch.addmm(base, self.X[i:j], self.Z.T, beta=1.0, alpha=-2.0, out=out)
+        r2 = torch.addmm(base, self.X[i:j], self.Z.T, beta=1.0, alpha=-2.0, out=out)
+        return r2.clamp_(min=0.0).sqrt_()
 
 
 def cross_covariance(
@@ -210,21 +183,19 @@ def cross_covariance(
     (within a few units of the origin), so this loses at most ~1e-15 of them, and the
     kernels are smooth at ``r = 0`` (an error ``δ`` in ``r²`` changes the correlation by
     about ``δ``, not ``√δ``). The values are formed :data:`BLOCK` queries at a time, in
-    the cache (:func:`_correlation_block`). Other kernels, or with gradients, use
-    their own evaluation.
+    the cache, by the kernel's own in-place ``correlation_``. Other kernels, or with
+    gradients, use their own evaluation.
     """
-    fused = _stationary(kernel, theta)
-    if fused is None:
+    if not _fused(kernel):
         return kernel(Z[None], Xq[None], theta)[0]
-    name, scale = fused
-    sc = _Scaled(Z, Xq, scale)
+    sc = _Norms(Z, Xq)
     out = torch.empty(len(Xq), len(Z), dtype=Z.dtype, device=Z.device)  # (Q, m)
     k0 = kernel.variance(theta)
 
     def rows(i: int, j: int) -> None:
         for a in range(i, j, BLOCK):
             b = min(a + BLOCK, j)
-            _correlation_block(name, sc.s2(a, b, out=out[a:b])).mul_(k0)
+            kernel.correlation_(sc.r(a, b, out=out[a:b]), theta).mul_(k0)
 
     _in_spans(len(Xq), rows)
     return out.T
@@ -242,11 +213,9 @@ def kernel_mean(
     Stationary kernels without gradients evaluate :data:`BLOCK` queries at a time (the
     block stays in the cache; σ_f² is folded into ``w``), as :func:`cross_covariance`.
     """
-    fused = _stationary(kernel, theta)
-    if fused is None:
+    if not _fused(kernel):
         return cross_covariance(kernel, Z, Xq, theta).T @ w
-    name, scale = fused
-    sc = _Scaled(Z, Xq, scale)
+    sc = _Norms(Z, Xq)
     ws = w * kernel.variance(theta)
     mean = torch.empty(len(Xq), dtype=Z.dtype, device=Z.device)
 
@@ -254,7 +223,7 @@ def kernel_mean(
         buf = torch.empty(min(BLOCK, j - i), len(Z), dtype=Z.dtype, device=Z.device)
         for a in range(i, j, BLOCK):
             b = min(a + BLOCK, j)
-            block = _correlation_block(name, sc.s2(a, b, out=buf[: b - a]))
+            block = kernel.correlation_(sc.r(a, b, out=buf[: b - a]), theta)
             torch.mv(block, ws, out=mean[a:b])
 
     _in_spans(len(Xq), rows)

@@ -26,7 +26,14 @@ maps with the result: the defaults, and the choice of G by held-out occupancy lo
 Every row also prints ``"ceiling"``: the held-out AUC of the best classifier of the
 field's (mean, log variance) pair, a gradient-boosted tree fitted and scored by 4-fold
 cross-validation on the held-out labels themselves (an oracle no user has). It bounds
-what any calibration of that field (PLSC or richer) can reach.
+what any calibration of that field (PLSC or richer) can reach; ``"ceiling_with_rays"``
+is the same oracle given the rays' miss and hit counts too (maps with ``ray_evidence``).
+A variant ``{"ray_evidence": false}`` gives the field-only occupancy. A second
+argument picks the world (default ``sim_structured``; ``sim_unstructured`` was kept out of
+every choice)::
+
+    .venv/bin/python benchmarks/bench_fusion_la3dm.py \
+        '[{"fit": {}}, {"fit": {}, "ray_evidence": false}]' sim_unstructured
 """
 
 import json
@@ -43,7 +50,9 @@ from gpmap3d import evaluation as ev
 from gpmap3d.datasets.la3dm import load_la3dm, within_range
 from gpmap3d.experiments.la3dm import LA3DMConfig, _mapped_scans, heldout_labels
 
-cfg = LA3DMConfig(data="../shared/data/la3dm", out="")
+# An optional second argument names the world ("sim_unstructured": held out from choices).
+WORLD = sys.argv[2] if len(sys.argv) > 2 else "sim_structured"
+cfg = LA3DMConfig(data="../shared/data/la3dm", out="", world=WORLD)
 scans = load_la3dm(cfg.data, cfg.world)
 numbers = _mapped_scans(cfg, len(scans))
 held = [within_range(s, cfg.max_range) for i, s in enumerate(scans, 1) if i in cfg.heldout]
@@ -84,12 +93,19 @@ for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
     oracle = HistGradientBoostingClassifier(random_state=0)
     q = cross_val_predict(oracle, features, labels, cv=4, method="predict_proba")[:, 1]
     ceiling = roc_auc_score(labels, q)
+    ceiling_rays = None
+    if m.evidence is not None:  # the same oracle on (μ, log σ², log(1 + misses), log(1 + hits))
+        rays = np.log1p(m.evidence.read(m._cell_centres(xyz)))
+        q = cross_val_predict(oracle, np.c_[features, rays], labels, cv=4, method="predict_proba")
+        ceiling_rays = round(float(roc_auc_score(labels, q[:, 1])), 4)
     a, b = m.occupancy_alpha, m.occupancy_beta
+    weights = m.occupancy_weights
     m.fit_occupancy(cal_xyz, cal_labels)
     s1 = ev.occupancy_scores(m.occupancy(xyz), labels)
     print(
         json.dumps(
             {
+                "world": WORLD,
                 "kw": kw,
                 "sec": round(sec, 1),
                 "own": [
@@ -100,6 +116,8 @@ for kw in json.loads(sys.argv[1] if len(sys.argv) > 1 else "[{}]"):
                     round(b, 3),
                 ],
                 "ceiling": round(float(ceiling), 4),
+                "ceiling_with_rays": ceiling_rays,
+                "weights": [round(w, 3) for w in weights],
                 "labels_cal": [
                     round(s1.auc, 4),
                     round(s1.f1, 4),

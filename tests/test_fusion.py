@@ -134,30 +134,36 @@ def test_ray_samples_label_cells_by_their_position_on_the_ray():
     hits = np.column_stack([np.full(500, 0.5), rng.uniform(-0.2, 0.2, (500, 2))])
     origins = np.zeros_like(hits)
     xyz, occupied = ray_samples(hits, origins, 0.01, 300, rng)
-    assert xyz.shape == (600, 3) and occupied.sum() > 0 and (~occupied).sum() > 0
+    assert xyz.shape == (750, 3) and occupied.sum() > 0 and (~occupied).sum() > 0
     frac = xyz / 0.01 - 0.5
     np.testing.assert_allclose(frac, np.round(frac), atol=1e-9)  # cell centres
     # Within a degree of +x, "along the ray" is x itself: occupied iff x >= 0.5 - res/2.
     straight = np.abs(xyz[:, 1:]).max(1) < 0.2 * np.tan(np.radians(1))
     if straight.any():
         np.testing.assert_array_equal(occupied[straight], xyz[straight, 0] >= 0.495)
-    assert np.all(xyz[~occupied, 0] < 0.5) and np.all(xyz[~occupied, 0] > 0.5 - 0.06)
+    near = np.arange(750) < 600  # a near free and an occupied cell per hit, then far free
+    assert np.all(xyz[~occupied, 0] < 0.5) and np.all(xyz[near & ~occupied, 0] > 0.5 - 0.06)
+    # The far free cells spread along the whole ray, up to two cells before the wall.
+    far = xyz[~near, 0]
+    assert not occupied[~near].any() and far.min() < 0.1 and far.max() < 0.485
 
 
 def test_reservoir_is_bounded_and_uniform_over_scans():
     cal = SelfCalibration(0.01, capacity=1000, per_scan=200, seed=0)
     rng = np.random.default_rng(5)
-    for scan in range(20):  # scan s puts its wall at x = 1 + s
-        hits = np.column_stack([np.full(400, 1.0 + scan), rng.uniform(-0.2, 0.2, (400, 2))])
-        cal.add(hits, np.zeros_like(hits))
-    assert len(cal.xyz) == 1000 and cal.n_seen == 20 * 400
-    per_scan = np.bincount(np.round(cal.xyz[:, 0]).astype(int) - 1, minlength=20)
+    for scan in range(20):  # scan s looks along +x from y = 10 s
+        origins = np.tile(np.array([0.0, 10.0 * scan, 0.0]), (400, 1))
+        hits = origins + np.column_stack([np.ones(400), rng.uniform(-0.2, 0.2, (400, 2))])
+        cal.add(hits, origins)
+    # 200 hits per scan give 500 cells: a near free and an occupied one each, 100 far free.
+    assert len(cal.xyz) == 1000 and cal.n_seen == 20 * 500
+    per_scan = np.bincount(np.round(cal.xyz[:, 1] / 10).astype(int), minlength=20)
     # 50 expected per scan; a multinomial's sd is ~7, so 25..75 is 3.5 sd.
     assert per_scan.min() > 25 and per_scan.max() < 75
 
 
 def test_map_self_calibrates_plsc_on_its_own_samples(small_scans):
-    m = GPMap(RES, BS, hyperparameters=HP, gap=GAP)
+    m = GPMap(RES, BS, hyperparameters=HP, gap=GAP, ray_evidence=False)
     for p, o in small_scans:
         m.update(p, o)
     mean, var = m.predict(m.calibration.xyz)

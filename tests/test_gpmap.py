@@ -210,8 +210,12 @@ def test_query_returns_the_containing_cell(mapped, mapped_table, pts):
     np.testing.assert_array_equal(a.mean, want_mean)
     np.testing.assert_array_equal(a.var, want_var)
     alpha, beta = mapped.occupancy_alpha, mapped.occupancy_beta
+    gamma, eta = mapped.occupancy_weights
     w = np.clip(1 - want_var / HP["sigma_f"] ** 2, 0, 1)  # β fades to 0 at the prior
-    plsc = norm.cdf((alpha * want_mean + beta * w) / np.sqrt(1 + alpha**2 * want_var))
+    z = (alpha * want_mean + beta * w) / np.sqrt(1 + alpha**2 * want_var)
+    # The rays' counts at the cell centre: fewer where rays crossed, more where they ended.
+    miss, hit = mapped.evidence.read((ijk + 0.5) * RES).T
+    plsc = norm.cdf(z - gamma * np.log1p(miss) + eta * np.log1p(hit))
     np.testing.assert_allclose(mapped.occupancy(xyz), plsc, rtol=1e-12, atol=1e-300)
 
 

@@ -106,12 +106,12 @@ def test_run_la3dm_scores_equal_an_independent_computation(tmp_path):
     ).update(mapped.points[near], mapped.origins[near])
     check(r["scores"]["gp_cell"], scores(m.occupancy(xyz)))
     mean, var = m.predict(xyz)
-    a, b = r["plsc"]["calibrated"]
+    a, b, gamma, eta = r["plsc"]["calibrated"]
     w = np.clip(1 - var / m.prior_variance, 0, 1)  # β scaled by the explained variance
-    check(
-        r["scores"]["gp_cell_calibrated"],
-        scores(scipy.stats.norm.cdf((a * mean + b * w) / np.sqrt(1 + a**2 * var))),
-    )
+    z = (a * mean + b * w) / np.sqrt(1 + a**2 * var)
+    miss, hit = m.evidence.read((np.floor(xyz / cfg.resolution) + 0.5) * cfg.resolution).T
+    z = z - gamma * np.log1p(miss) + eta * np.log1p(hit)  # the rays' counts
+    check(r["scores"]["gp_cell_calibrated"], scores(scipy.stats.norm.cdf(z)))
 
     # Coverage bounds at the held-out hits: the truth at a cell centre is within ±d of 0.
     hits = xyz[y == 1]

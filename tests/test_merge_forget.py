@@ -156,13 +156,14 @@ def _box_scans(scene, n):
 def test_a_box_that_moved_away_fades_with_forgetting_and_stays_without():
     """A 4 cm box on a floor, scanned six times, is taken away; six scans of the bare
     floor follow. With forgetting 0.5 the box's centre turns free and its top leaves the
-    mesh; the static map (forgetting 0) keeps both."""
+    mesh; the static field (forgetting 0) keeps both, unless the occupancy also weighs
+    the rays, which now cross the empty place (as OctoMap's would)."""
     floor = sy.Box((0.0, 0.0, -0.005), (0.12, 0.12, 0.005))
     box = sy.Box((0.0, 0.0, 0.02), (0.02, 0.02, 0.02))
     centre = np.array([[0.0, 0.0, 0.02]])
     result = {}
-    for rho in (0.0, 0.5):
-        m = GPMap(RES, BS, forgetting=rho)
+    for rho, rays in ((0.0, False), (0.5, True), (0.0, True)):
+        m = GPMap(RES, BS, forgetting=rho, ray_evidence=rays)
         for scan in _box_scans(sy.Scene((floor, box)), 6):
             m.update(*scan)
         assert m.occupancy(centre)[0] > 0.7  # the box is mapped
@@ -170,9 +171,10 @@ def test_a_box_that_moved_away_fades_with_forgetting_and_stays_without():
             m.update(*scan)
         v = m.mesh().vertices
         top = (np.abs(v[:, 2] - 0.04) < 0.004) & (np.abs(v[:, :2]).max(axis=1) < 0.015)
-        result[rho] = m.occupancy(centre)[0], int(top.sum())
-    assert result[0.0][0] > 0.8 and result[0.0][1] > 20
-    assert result[0.5][0] < 0.45 and result[0.5][1] == 0
+        result[rho, rays] = m.occupancy(centre)[0], int(top.sum())
+    assert result[0.0, False][0] > 0.8 and result[0.0, False][1] > 20
+    assert result[0.5, True][0] < 0.45 and result[0.5, True][1] == 0
+    assert result[0.0, True][0] < 0.45 and result[0.0, True][1] > 20
 
 
 def test_forgetting_survives_save_and_load(tmp_path, small_scans):

@@ -43,6 +43,7 @@ from .mapoccupancy import MapOccupancy
 from .nbv import ViewPlanning
 from .occupancy import SelfCalibration, default_plsc
 from .queries import Queries
+from .rayevidence import RayEvidence
 from .scans import Scan, training_data
 from .surface import marching_cubes_blocks
 from .types import CellTable, Mesh, Prediction, UpdateStats
@@ -90,6 +91,12 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         PLSC parameters, fixed. If both are None (default) they are fitted to the cells
         the scans label themselves (free before each hit, occupied just behind it;
         :class:`~gpmap3d.occupancy.SelfCalibration`), kept up to date as scans arrive.
+    ray_evidence : bool
+        Also count, on a lattice of two-cell edge, how often rays crossed or ended in
+        each place (:class:`~gpmap3d.rayevidence.RayEvidence`; default True), and let the
+        occupancy weigh it with the field (fitted with α, β; free space far from walls,
+        where the field returns to its prior, is then called free). False: the paper's
+        PLSC on the field alone.
     fusion : {"bcm", "rbcm", "gpoe"}
         How the chunks' predictions of a cell are fused (:data:`~gpmap3d.engine.FUSIONS`):
         the paper's BCM (default; the best on held-out data, la3dm), the robust BCM or
@@ -144,6 +151,7 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         *,
         fusion: str = "bcm",
         chunking: str = "compact",
+        ray_evidence: bool = True,
         occupancy_alpha: float | None = None,
         occupancy_beta: float | None = None,
         forgetting: float = 0.0,
@@ -172,11 +180,14 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         self.chunking = check_choice(chunking, "chunking", CHUNKINGS)
         self.seed = check_int(seed, "seed", minimum=0)
         self.forgetting = check_fraction(forgetting, "forgetting")
+        self.ray_evidence = bool(ray_evidence)
         self._auto_plsc = occupancy_alpha is None and occupancy_beta is None
         a0, b0 = default_plsc(self.grid.resolution)
         self._plsc = (
             a0 if occupancy_alpha is None else check_positive(occupancy_alpha, "occupancy_alpha"),
             b0 if occupancy_beta is None else check_finite(occupancy_beta, "occupancy_beta"),
+            0.0,
+            0.0,
         )
         if dtype is None:
             dtype = "float32" if self.update_mode == "cell" else "float64"
@@ -289,6 +300,8 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         self._blocks = BlockMap(self.grid, state)
         self.last_update_: UpdateStats | None = None
         self.calibration = SelfCalibration(self.resolution, seed=self.seed)
+        edge = 2 * self.resolution  # lattice and stop margin: two cells (la3dm, bunny)
+        self.evidence = RayEvidence(edge, edge, seed=self.seed) if self.ray_evidence else None
         self._plsc_stale = self._auto_plsc
         return self
 
@@ -325,19 +338,19 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         scan = Scan.from_arrays(points, origin, gap=self.gap)
         X, y = training_data(scan, self.gap)
         # All or nothing: on any exception the blocks roll back (BlockMap.apply), and the
-        # chunking's generator and the calibration reservoir are put back here.
-        rng, calib = self._rng.bit_generator.state, self.calibration.snapshot()
+        # chunking's generator, the calibration reservoir and the rays' are put back here.
+        rng, rays = self._rng.bit_generator.state, self._snapshot_rays()
         try:
-            # 6. Occupancy calibration samples (free before each hit, occupied behind),
-            #    taken first: they do not depend on the map.
-            self.calibration.add(scan.points, scan.origins)
+            # 6. Occupancy calibration samples (free before each hit, occupied behind)
+            #    and the rays' counts, taken first: they do not depend on the field.
+            table = self._observe(scan)
             with threads.map_work():  # 2-5: blocks, chunks, local GPs, fusion
                 chunks, problem, n_new, update_seconds = self._fuse_scan(X, y)
         except BaseException:
             self._rng.bit_generator.state = rng
-            self.calibration.restore(*calib)
+            self._restore_rays(rays)
             raise
-        self._plsc_stale = self._auto_plsc
+        self._fuse_rays(table)
         # 7. Stats.
         self._n_updates += 1
         self._scan_origins = np.vstack([self._scan_origins, scan.origins.mean(axis=0)])
@@ -413,10 +426,6 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         """
         return Prediction(*self._blocks.predict(as_points(xyz, "xyz", allow_empty=True)))
 
-    def query(self, xyz) -> Prediction:
-        """Alias of :meth:`predict`."""
-        return self.predict(xyz)
-
     def cells(self) -> CellTable:
         """Centres, means and variances of all predicted cells."""
         return self._blocks.cells()
@@ -449,16 +458,6 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         0, the surface level."""
         by_cells = (settings.surface_std_cells * self.resolution) ** 2
         return min(settings.surface_variance_ratio * self.prior_variance, by_cells)
-
-    def unknown_variance(self) -> float:
-        """Variance above which a cell is unknown: ``unknown_variance_ratio`` × prior."""
-        return settings.unknown_variance_ratio * self.prior_variance
-
-    def block_information(self, key) -> tuple[np.ndarray, np.ndarray]:
-        """Information vector ξ (m³,) and matrix Λ (m³, m³) of one block (``update="block"``)."""
-        if self.update_mode != "block":
-            raise InputError("block_information() needs a map built with update='block'")
-        return self._blocks.information(key)
 
     # ------------------------------------------------------------------ training
     def fit_hyperparameters(self, scans: Iterable, **options) -> GPMap:

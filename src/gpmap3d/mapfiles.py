@@ -27,15 +27,16 @@ class MapFiles:
         maps built from disjoint sets of scans is the map built from all of them (exactly
         so with ``max_points_per_gp=None``; with chunking, each scan is chunked by the
         generator of the map it went into). Blocks only ``other`` holds are copied; its
-        occupancy calibration samples are pooled with this map's; ``n_updates`` adds up.
+        occupancy calibration samples are pooled with this map's and its rays' counts added
+        to this map's; ``n_updates`` adds up.
         All or nothing; ``other`` is not changed. Returns ``self``.
 
         Raises
         ------
         InputError
             If ``other`` is not a map, is this map, or differs in resolution, block size,
-            kernel, hyperparameters, update mode, fusion, dtype or device; or if the merge
-            would exceed the memory limit (:mod:`gpmap3d.memory`).
+            kernel, hyperparameters, update mode, fusion, ray evidence, dtype or device; or
+            if the merge would exceed the memory limit (:mod:`gpmap3d.memory`).
         """
         if not isinstance(other, MapFiles):  # GPMap is the one MapFiles
             raise InputError(f"can only merge a GPMap, got {type(other).__name__}")
@@ -49,11 +50,16 @@ class MapFiles:
         n_new = int((self._blocks.index.lookup(other._blocks.codes) < 0).sum())
         self._check_memory(other.n_blocks, n_new)
         calib = self.calibration.snapshot()
+        table = None if self.evidence is None else self.evidence.table
         try:
             self.calibration.merge(other.calibration)
+            if self.evidence is not None:
+                self.evidence.merge(other.evidence)
             self._blocks.merge(other._blocks)
         except BaseException:
             self.calibration.restore(*calib)
+            if table is not None:
+                self.evidence.table = table
             raise
         self._n_updates += other.n_updates
         self._scan_origins = np.vstack([self._scan_origins, other._scan_origins])
@@ -69,6 +75,7 @@ class MapFiles:
             "hyperparameters": self.hyperparameters,
             "update": self.update_mode,
             "fusion": self.fusion,
+            "ray_evidence": self.ray_evidence,
             "dtype": str(self.dtype),
             "device": str(self.device),
         }
@@ -82,6 +89,7 @@ class MapFiles:
         The memory policy: a map stores only predicted blocks, so it grows with the
         observed volume, not the bounding box; ``crop`` bounds it to a region of interest
         (e.g. around a robot). Later scans may predict dropped blocks again, from the prior.
+        The rays' counts outside the box are dropped too (a spill file keeps them all).
         """
         keep = self._blocks.overlapping(lo, hi)
         if keep.all():  # an empty map too
@@ -92,6 +100,8 @@ class MapFiles:
 
             save_map(self, spill, rows=drop)
         self._blocks = self._blocks.take(np.flatnonzero(keep))
+        if self.evidence is not None:
+            self.evidence.crop(lo, hi)
         return len(drop)
 
     def save(self, path) -> Path:

@@ -17,13 +17,24 @@ import scipy.special
 from ._validation import check_positive
 from .exceptions import InputError
 
-__all__ = ["SelfCalibration", "default_plsc", "fit_plsc", "plsc", "ray_samples"]
+__all__ = [
+    "SelfCalibration",
+    "default_plsc",
+    "fit_occupancy_model",
+    "fit_plsc",
+    "plsc",
+    "ray_samples",
+]
 
 
-def _z(mean, var, alpha, beta, prior_var):
+def _z(mean, var, alpha, beta, prior_var, evidence=None, weights=(0.0, 0.0)):
     mean, var = np.asarray(mean, dtype=np.float64), np.asarray(var, dtype=np.float64)
     shift = beta if prior_var is None else beta * np.clip(1.0 - var / prior_var, 0.0, 1.0)
-    return (alpha * mean + shift) / np.sqrt(1.0 + alpha**2 * var)
+    z = (alpha * mean + shift) / np.sqrt(1.0 + alpha**2 * var)
+    if evidence is not None and (weights[0] or weights[1]):
+        ev = np.log1p(np.maximum(np.asarray(evidence, dtype=np.float64), 0.0))
+        z = z - weights[0] * ev[:, 0] + weights[1] * ev[:, 1]
+    return z
 
 
 def plsc(
@@ -33,12 +44,18 @@ def plsc(
     beta: float,
     *,
     prior_var: float | None = None,
+    evidence: np.ndarray | None = None,
+    weights: tuple[float, float] = (0.0, 0.0),
 ) -> np.ndarray:
-    """Occupancy probability of cells with posterior ``mean`` and ``var`` (same shape).
+    """Occupancy probability of cells with posterior ``mean`` and ``var`` (M,).
 
     With ``prior_var`` (σ0², m²), β is scaled by ``1 − var/σ0²`` (see the module notes).
+    With ``evidence`` (M, 2), the rays' miss and hit counts at the cells
+    (:class:`~gpmap3d.rayevidence.RayEvidence`), and ``weights`` (γ, η) ≥ 0, the probit
+    argument gains ``− γ log(1 + miss) + η log(1 + hit)``: a cell rays crossed is less
+    likely occupied, one they ended in more. A cell with neither keeps the plain PLSC.
     """
-    return scipy.special.ndtr(_z(mean, var, alpha, beta, prior_var))
+    return scipy.special.ndtr(_z(mean, var, alpha, beta, prior_var, evidence, weights))
 
 
 def default_plsc(resolution: float) -> tuple[float, float]:
@@ -83,6 +100,26 @@ def fit_plsc(
     InputError
         Mismatched lengths, non-binary labels, or a single class.
     """
+    return fit_occupancy_model(mean, var, labels, alpha0=alpha0, beta0=beta0, prior_var=prior_var)[
+        :2
+    ]
+
+
+def fit_occupancy_model(
+    mean: np.ndarray,
+    var: np.ndarray,
+    labels: np.ndarray,
+    *,
+    alpha0: float,
+    beta0: float,
+    prior_var: float | None = None,
+    evidence: np.ndarray | None = None,
+) -> tuple[float, float, float, float]:
+    """Fit PLSC α > 0, β and the ray-evidence weights γ, η ≥ 0 of :func:`plsc` by
+    maximum likelihood of binary labels; γ = η = 0 without ``evidence`` (M, 2).
+
+    Other parameters and errors as :func:`fit_plsc`; returns ``(α, β, γ, η)``.
+    """
     mean = np.asarray(mean, dtype=np.float64)
     var = np.asarray(var, dtype=np.float64)
     lab = np.asarray(labels)
@@ -94,14 +131,19 @@ def fit_plsc(
     if lab.all() or not lab.any():
         raise InputError("`labels` must contain both occupied and free points")
     check_positive(alpha0, "alpha0")
+    n_w = 0 if evidence is None else 2
 
-    # Optimise log(α / α0) (positivity, and a well-scaled start) and β.
+    # Optimise log(α / α0) (positivity, and a well-scaled start), β, and γ, η ≥ 0.
     def nll(params: np.ndarray) -> float:
-        z = _z(mean, var, alpha0 * np.exp(params[0]), params[1], prior_var)
+        w = (params[2], params[3]) if n_w else (0.0, 0.0)
+        z = _z(mean, var, alpha0 * np.exp(params[0]), params[1], prior_var, evidence, w)
         return -(scipy.special.log_ndtr(z[lab]).sum() + scipy.special.log_ndtr(-z[~lab]).sum())
 
-    res = scipy.optimize.minimize(nll, np.array([0.0, beta0]), method="L-BFGS-B")
-    return float(alpha0 * np.exp(res.x[0])), float(res.x[1])
+    start = np.array([0.0, beta0] + [0.1] * n_w)
+    bounds = [(None, None), (None, None)] + [(0.0, None)] * n_w
+    res = scipy.optimize.minimize(nll, start, method="L-BFGS-B", bounds=bounds)
+    w = (float(res.x[2]), float(res.x[3])) if n_w else (0.0, 0.0)
+    return float(alpha0 * np.exp(res.x[0])), float(res.x[1]), *w
 
 
 def ray_samples(
@@ -112,6 +154,7 @@ def ray_samples(
     rng: np.random.Generator,
     *,
     depth: float = 5.0,
+    far: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cells that a scan itself labels, for calibrating PLSC without user labels.
 
@@ -119,9 +162,12 @@ def ray_samples(
     behind the hit is occupied. For ``n`` hits drawn at random, one free and one
     occupied point are placed on the ray at ``t`` metres from the hit (``t < 0``
     towards the sensor): free at ``t ~ U(−depth, −1)`` cells, occupied at
-    ``t ~ U(0, 1)`` cells (shallow, so that thin walls stay right). Each point is then
-    moved to the centre of its cell and labelled as the evaluation labels cells:
-    occupied when the centre lies at most half a cell in front of the hit along the ray.
+    ``t ~ U(0, 1)`` cells (shallow, so that thin walls stay right); and (``far``) for
+    half of them a second free point anywhere on the ray, up to two cells before the hit (the
+    free space far from walls, which the rays' evidence, not the field, calls). Each
+    point is then moved to the centre of its cell and labelled as the evaluation labels
+    cells: occupied when the centre lies at most half a cell in front of the hit along
+    the ray.
 
     Parameters
     ----------
@@ -133,13 +179,15 @@ def ray_samples(
         Hits to sample (all of them if the scan has fewer).
     rng : numpy.random.Generator
     depth : float
-        Deepest free sample in front of a hit, cells. Free space far from any surface is
-        easy to call; the calibration that matters is near the surface.
+        Deepest near free sample in front of a hit, cells.
+    far : bool
+        Add the far free samples (False: the field's own labels, as the choice of the
+        gradient scale uses).
 
     Returns
     -------
     xyz : (M, 3) float64
-        Cell centres, metres (M = 2 min(n, N)).
+        Cell centres, metres (M = 2 n' + n' // 2, n' = min(n, N); 2 n' without ``far``).
     occupied : (M,) bool
     """
     idx = rng.choice(len(points), size=min(n, len(points)), replace=False)
@@ -150,19 +198,26 @@ def ray_samples(
     # Free samples never reach behind the sensor.
     t_free = -np.minimum(rng.uniform(1.0, depth, len(idx)) * resolution, 0.9 * rng_len[:, 0])
     t_occ = rng.uniform(0.0, 1.0, len(idx)) * resolution
-    t = np.concatenate([t_free, t_occ])
-    hit2, u2 = np.concatenate([hit, hit]), np.concatenate([u, u])
+    far = np.arange(len(idx) // 2 if far else 0)
+    reach = np.maximum(rng_len[far, 0] - 2.0 * resolution, 0.0)
+    t_far = -rng_len[far, 0] + rng.uniform(0.0, 1.0, len(far)) * reach
+    t = np.concatenate([t_free, t_occ, t_far])
+    hit2, u2 = np.concatenate([hit, hit, hit[far]]), np.concatenate([u, u, u[far]])
     centre = (np.floor((hit2 + t[:, None] * u2) / resolution) + 0.5) * resolution
     along = np.einsum("ij,ij->i", centre - hit2, u2)
     return centre, along >= -0.5 * resolution
 
 
 class SelfCalibration:
-    """PLSC α, β fitted to the cells the scans label themselves (:func:`ray_samples`).
+    """PLSC α, β and the ray-evidence weights γ, η fitted to the cells the scans label
+    themselves (:func:`ray_samples`).
 
     Every scan adds labelled cells to a bounded reservoir (uniform over all scans so
-    far, Vitter's algorithm R); :meth:`fit` refits α, β by maximum likelihood on the
-    map's current posterior at those cells. No user labels, no per-dataset constant.
+    far, Vitter's algorithm R), each with the ray evidence its own scan gave it; :meth:`fit`
+    refits by maximum likelihood on the map's current posterior and evidence at those
+    cells, less that own share: a scan's cells are judged by the other scans' rays, as
+    new places are (the rays that label a free cell crossed it). No user labels, no
+    per-dataset constant.
 
     Parameters
     ----------
@@ -171,7 +226,8 @@ class SelfCalibration:
     capacity : int
         Reservoir size (labelled cells kept).
     per_scan : int
-        Hits sampled from each scan (each gives a free and an occupied cell).
+        Hits sampled from each scan (each gives a free and an occupied cell, half of them
+        a second free cell).
     seed : int
     """
 
@@ -184,15 +240,19 @@ class SelfCalibration:
         self.rng = np.random.default_rng([int(seed), 12])
         self.xyz = np.zeros((0, 3))
         self.occupied = np.zeros(0, dtype=bool)
+        self.own = np.zeros((0, 2))
         self.n_seen = 0
 
-    def add(self, points: np.ndarray, origins: np.ndarray) -> None:
-        """Add the labelled cells of one scan ``points (N, 3)``, ``origins (N, 3)``."""
+    def add(self, points: np.ndarray, origins: np.ndarray, own=None) -> None:
+        """Add the labelled cells of one scan ``points (N, 3)``, ``origins (N, 3)``;
+        ``own(xyz) -> (M, 2)`` gives the scan's own ray evidence there (None: zero)."""
         xyz, lab = ray_samples(points, origins, self.resolution, self.per_scan, self.rng)
+        mine = np.zeros((len(xyz), 2)) if own is None else np.asarray(own(xyz), np.float64)
         free = self.capacity - len(self.xyz)
         head = min(free, len(xyz))
         self.xyz = np.concatenate([self.xyz, xyz[:head]])
         self.occupied = np.concatenate([self.occupied, lab[:head]])
+        self.own = np.concatenate([self.own, mine[:head]])
         # Algorithm R for the rest: item number k (0-based, over all items ever seen)
         # replaces a random slot with probability capacity / (k + 1).
         k = self.n_seen + head + np.arange(len(xyz) - head)
@@ -200,17 +260,34 @@ class SelfCalibration:
         take = slot < self.capacity
         self.xyz[slot[take]] = xyz[head:][take]
         self.occupied[slot[take]] = lab[head:][take]
+        self.own[slot[take]] = mine[head:][take]
         self.n_seen += len(xyz)
 
     def fit(
-        self, mean: np.ndarray, var: np.ndarray, alpha0: float, beta0: float, prior_var: float
-    ) -> tuple[float, float]:
-        """α, β by maximum likelihood (:func:`fit_plsc`) given the posterior ``mean``,
-        ``var`` (M,) at :attr:`xyz` and the prior variance ``prior_var`` (m²);
-        ``(alpha0, beta0)`` when the reservoir lacks either class."""
+        self,
+        mean: np.ndarray,
+        var: np.ndarray,
+        alpha0: float,
+        beta0: float,
+        prior_var: float,
+        evidence: np.ndarray | None = None,
+    ) -> tuple[float, float, float, float]:
+        """α, β, γ, η by maximum likelihood (:func:`fit_occupancy_model`) given the
+        posterior ``mean``, ``var`` (M,) and the map's ray ``evidence`` (M, 2) (None:
+        plain PLSC, γ = η = 0) at :attr:`xyz`, and the prior variance ``prior_var``
+        (m²); the defaults ``(alpha0, beta0, 0, 0)`` when the reservoir lacks a class."""
         if self.occupied.all() or not self.occupied.any():
-            return alpha0, beta0
-        return fit_plsc(mean, var, self.occupied, alpha0=alpha0, beta0=beta0, prior_var=prior_var)
+            return alpha0, beta0, 0.0, 0.0
+        others = None if evidence is None else np.maximum(evidence - self.own, 0.0)
+        return fit_occupancy_model(
+            mean,
+            var,
+            self.occupied,
+            alpha0=alpha0,
+            beta0=beta0,
+            prior_var=prior_var,
+            evidence=others,
+        )
 
     def header(self) -> dict:
         """JSON-serialisable counters and generator state (for map files)."""
@@ -226,22 +303,30 @@ class SelfCalibration:
         ``n_seen / len`` items of its own reservoir)."""
         xyz = np.concatenate([self.xyz, other.xyz])
         occupied = np.concatenate([self.occupied, other.occupied])
+        own = np.concatenate([self.own, other.own])
         if len(xyz) > self.capacity:
             w = np.concatenate(
                 [np.full(len(r.xyz), r.n_seen / max(len(r.xyz), 1)) for r in (self, other)]
             )
             keep = np.sort(self.rng.choice(len(xyz), self.capacity, replace=False, p=w / w.sum()))
-            xyz, occupied = xyz[keep], occupied[keep]
-        self.xyz, self.occupied = xyz, occupied
+            xyz, occupied, own = xyz[keep], occupied[keep], own[keep]
+        self.xyz, self.occupied, self.own = xyz, occupied, own
         self.n_seen += other.n_seen
 
-    def snapshot(self) -> tuple[dict, np.ndarray, np.ndarray]:
+    def snapshot(self) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
         """The state as :meth:`restore` takes it (copies), to undo an :meth:`add`."""
-        return self.header(), self.xyz.copy(), self.occupied.copy()
+        return self.header(), self.xyz.copy(), self.occupied.copy(), self.own.copy()
 
-    def restore(self, header: dict, xyz: np.ndarray, occupied: np.ndarray) -> None:
-        """Set the state written as :meth:`header` and the arrays ``xyz``, ``occupied``."""
+    def restore(
+        self, header: dict, xyz: np.ndarray, occupied: np.ndarray, own: np.ndarray | None = None
+    ) -> None:
+        """Set the state written as :meth:`header` and the arrays ``xyz``, ``occupied``
+        and ``own`` (None: zero, as in files written before the ray evidence)."""
         self.n_seen = int(header["n_seen"])
         self.rng.bit_generator.state = header["rng_state"]
         self.xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
         self.occupied = np.asarray(occupied) > 0.5
+        own = np.zeros((len(self.xyz), 2)) if own is None else np.asarray(own, np.float64)
+        if own.shape != (len(self.xyz), 2) or (own.size and own.min() < 0):
+            raise ValueError("calibration own evidence must be (n, 2) and not negative")
+        self.own = own

@@ -12,17 +12,30 @@ them methods.
 
 from __future__ import annotations
 
+import numpy as np
+
+from .exceptions import InputError
 from .field import field
 from .raycast import RayCaster, cast_ray
 from .sensors.depth import integrate_depth
-from .types import FieldSample, RayHits
+from .types import FieldSample, Prediction, RayHits
 
 __all__ = ["Queries"]
 
 
 class Queries:
-    """Mixin of :class:`~gpmap3d.GPMap`: ``field``, ``cast_ray``, ``ray_caster`` and
-    ``integrate_depth``."""
+    """Mixin of :class:`~gpmap3d.GPMap`: ``query``, ``block_information``, ``field``,
+    ``cast_ray``, ``ray_caster`` and ``integrate_depth``."""
+
+    def query(self, xyz) -> Prediction:
+        """Alias of :meth:`~gpmap3d.GPMap.predict`."""
+        return self.predict(xyz)
+
+    def block_information(self, key) -> tuple[np.ndarray, np.ndarray]:
+        """Information vector ξ (m³,) and matrix Λ (m³, m³) of one block (``update="block"``)."""
+        if self.update_mode != "block":
+            raise InputError("block_information() needs a map built with update='block'")
+        return self._blocks.information(key)
 
     def field(self, xyz, *, interpolation: str = "cubic") -> FieldSample:
         """The continuous field at points ``xyz (M, 3)``, metres: interpolated mean,

@@ -176,7 +176,7 @@ def labelled_rays(
         if k > 0:
             held[rng.choice(n, size=k, replace=False)] = True
             x, lab = ray_samples(
-                scan.points[held], scan.origins[held], resolution, k, rng, depth=depth
+                scan.points[held], scan.origins[held], resolution, k, rng, depth=depth, far=False
             )
             xyz.append(x)
             occupied.append(lab)

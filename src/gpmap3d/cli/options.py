@@ -240,6 +240,13 @@ def map_options(p: argparse.ArgumentParser, **overrides: Any) -> None:
         help="precision (default: float32 for cell updates, float64 for block updates)",
     )
     g.add_argument(
+        "--no-ray-evidence",
+        dest="ray_evidence",
+        action="store_false",
+        help="occupancy from the field alone (the paper's PLSC), without the rays' "
+        "free-space counts",
+    )
+    g.add_argument(
         "--fit", action="store_true", help="train the hyperparameters on the scans first"
     )
     o = p.add_argument_group("output")
@@ -322,6 +329,7 @@ def map_params(args: argparse.Namespace) -> dict[str, Any]:
         "update": args.update,
         "fusion": args.fusion,
         "chunking": args.chunking,
+        "ray_evidence": args.ray_evidence,
         "seed": args.seed,
         "device": args.device,
         "dtype": args.dtype,

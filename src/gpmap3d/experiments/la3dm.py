@@ -157,8 +157,9 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
         "gp_cell": ev.occupancy_scores(p_gp, labels).as_dict(),
     }
     uncertainty = _hit_coverage(m, xyz[labels == 1])
-    alpha0, beta0 = m.occupancy_alpha, m.occupancy_beta
-    alpha, beta = m.fit_occupancy(cal_xyz, cal_labels)
+    default = [m.occupancy_alpha, m.occupancy_beta, *m.occupancy_weights]
+    m.fit_occupancy(cal_xyz, cal_labels)
+    calibrated = [m.occupancy_alpha, m.occupancy_beta, *m.occupancy_weights]
     p_cal = m.occupancy(xyz)
     scores["gp_cell_calibrated"] = ev.occupancy_scores(p_cal, labels).as_dict()
     results = {
@@ -172,7 +173,8 @@ def run_la3dm(cfg: LA3DMConfig, progress: Callable[[str], None] | None = None) -
             "test_points": len(labels),
             "test_occupied": int(labels.sum()),
         },
-        "plsc": {"default": [alpha0, beta0], "calibrated": [alpha, beta]},
+        # α, β and the ray-evidence weights γ, η (gpmap3d.occupancy.plsc)
+        "plsc": {"default": default, "calibrated": calibrated},
         "per_scan": [
             {
                 "scan": i,

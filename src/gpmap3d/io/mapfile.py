@@ -22,6 +22,14 @@ bounded by what the header allows, and the values are checked (:func:`read_map_f
 ``calib_xyz``, ``calib_occupied``
     (n, 3) and (n,) float64: the occupancy self-calibration reservoir (header field
     ``calibration`` gives n and the fit); absent in files written before it.
+``calib_own``
+    (n, 2) float64: each calibration cell's ray evidence from its own scan; present when
+    the header's ``calibration`` has ``"own": true``.
+``evidence_codes``, ``evidence_counts``
+    (E,) int64 sorted lattice codes and (E, 2) float64 miss and hit counts of the rays
+    (:class:`~gpmap3d.rayevidence.RayEvidence`; header field ``evidence`` gives E, the
+    lattice and its generator state); absent when ``ray_evidence`` is off and in files
+    written before it (loaded with ``ray_evidence=False``).
 ``scan_origins``
     (S, 3) float64: the sensor origin of each scan fused (header field
     ``n_scan_origins`` gives S); absent in files written before it.
@@ -104,6 +112,7 @@ def map_params(m) -> dict:
         "seed": m.seed,
         "fusion": m.fusion,
         "chunking": m.chunking,
+        "ray_evidence": m.ray_evidence,
         "forgetting": m.forgetting,
         # None: self-calibrated (the samples and fit are the header's "calibration").
         "occupancy_alpha": None if m._auto_plsc else m.occupancy_alpha,
@@ -132,14 +141,20 @@ def save_map(m, path: str | os.PathLike, *, rows: np.ndarray | None = None) -> P
             **m.calibration.header(),
             "plsc": list(m._plsc),
             "stale": bool(m._plsc_stale),
+            "own": True,
         },
     }
     arrays = {
         **blocks.to_arrays(),
         "calib_xyz": m.calibration.xyz,
         "calib_occupied": m.calibration.occupied.astype(np.float64),
+        "calib_own": m.calibration.own,
         "scan_origins": m._scan_origins,
     }
+    if m.evidence is not None:
+        header["evidence"] = m.evidence.header()
+        arrays["evidence_codes"] = m.evidence.table.codes
+        arrays["evidence_counts"] = m.evidence.table.counts
     return write_map_file(path, header, arrays)
 
 
@@ -161,7 +176,8 @@ def load_map(path: str | os.PathLike, cls: type, *, device: str = "cpu", executo
     device = check_device(device)  # the caller's error, not the file's
     header, arrays = read_map_file(path)
     try:
-        m = cls(**header["params"], device=device)
+        # Files written before the ray evidence have none: their maps go on without it.
+        m = cls(**{"ray_evidence": False, **header["params"]}, device=device)
         m._rng.bit_generator.state = header["rng_state"]
     except (InputError, TypeError, ValueError, KeyError) as exc:
         raise FileFormatError(f"{path}: invalid map parameters: {exc}") from None
@@ -172,12 +188,24 @@ def load_map(path: str | os.PathLike, cls: type, *, device: str = "cpu", executo
     calib = header.get("calibration")
     if calib is not None:  # maps written before the self-calibration have none
         try:
-            m.calibration.restore(calib, arrays.pop("calib_xyz"), arrays.pop("calib_occupied"))
+            own = arrays.pop("calib_own", None)
+            m.calibration.restore(calib, arrays.pop("calib_xyz"), arrays.pop("calib_occupied"), own)
             if m._auto_plsc:
-                m._plsc = (float(calib["plsc"][0]), float(calib["plsc"][1]))
+                values = [float(v) for v in calib["plsc"]]
+                if len(values) not in (2, 4) or values[0] <= 0 or min(values[2:], default=0) < 0:
+                    raise ValueError(f"PLSC parameters {values}")
+                m._plsc = (*values, 0.0, 0.0)[:4]
                 m._plsc_stale = bool(calib["stale"])
         except (TypeError, ValueError, KeyError, IndexError) as exc:
             raise FileFormatError(f"{path}: invalid occupancy calibration: {exc}") from None
+    if (m.evidence is None) != ("evidence" not in header):
+        raise FileFormatError(f"{path}: ray evidence does not match the map's ray_evidence")
+    if m.evidence is not None:
+        try:
+            codes, counts = arrays.pop("evidence_codes"), arrays.pop("evidence_counts")
+            m.evidence.restore(header["evidence"], codes, counts)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise FileFormatError(f"{path}: invalid ray evidence: {exc}") from None
     if "scan_origins" in arrays:  # maps written before scan origins were kept have none
         m._scan_origins = arrays.pop("scan_origins")
     m._blocks.append_arrays(arrays)
@@ -231,7 +259,7 @@ HEADER_FIELDS = {
     "cells_per_block": int,
 }
 #: Fields that older files of the same version lack.
-OPTIONAL_FIELDS = {"calibration": dict, "n_scan_origins": int}
+OPTIONAL_FIELDS = {"calibration": dict, "n_scan_origins": int, "evidence": dict}
 
 
 def read_map_file(path: str | os.PathLike) -> tuple[dict, dict[str, np.ndarray]]:
@@ -385,6 +413,13 @@ def _array_shapes(path: Path, header: dict) -> dict[str, tuple[int, ...]]:
         if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 10**8:
             raise FileFormatError(f"{path}: invalid calibration sample count {n!r:.60}")
         shapes |= {"calib_xyz": (n, 3), "calib_occupied": (n,)}
+        if header["calibration"].get("own") is True:
+            shapes["calib_own"] = (n, 2)
+    if "evidence" in header:
+        e = header["evidence"].get("n_cells")
+        if not isinstance(e, int) or isinstance(e, bool) or not 0 <= e <= 10**9:
+            raise FileFormatError(f"{path}: invalid ray evidence size {e!r:.60}")
+        shapes |= {"evidence_codes": (e,), "evidence_counts": (e, 2)}
     if "n_scan_origins" in header:
         shapes["scan_origins"] = (header["n_scan_origins"], 3)
     return shapes
@@ -396,7 +431,7 @@ def _check_arrays(path: Path, header: dict, arrays: dict[str, np.ndarray]) -> No
         if k not in arrays:
             raise FileFormatError(f"{path}: map array {k!r} is missing")
         arr = arrays[k]
-        kind = "i" if k == "codes" else "f"
+        kind = "i" if k in ("codes", "evidence_codes") else "f"
         if arr.shape != shape or arr.dtype.kind != kind:
             raise FileFormatError(
                 f"{path}: map array {k!r} has shape {arr.shape} and dtype {arr.dtype}, "

@@ -16,20 +16,30 @@ def test_constructor_refuses_a_grid_too_fine_before_allocating():
         GPMap(RES, BS, hyperparameters=HP)  # a normal map, under a 64 KiB limit
 
 
-def test_update_refuses_a_scan_spread_far_and_leaves_the_map_unchanged(small_scans):
-    m = GPMap(RES, BS, hyperparameters=HP)
+@pytest.mark.parametrize(
+    ("rays", "message"),
+    [
+        (False, r"touching \d+ blocks .*GiB.*split the scan"),
+        (True, r"ray evidence of a scan of 20000 rays .*GiB.*split the scan"),
+    ],
+)
+def test_update_refuses_a_scan_spread_far_and_leaves_the_map_unchanged(small_scans, rays, message):
+    """Rays hundreds of metres long at 2 mm cells: the blocks they touch, and (with the
+    rays' evidence, counted first) the lattice cells they cross, are refused before any
+    allocation."""
+    m = GPMap(RES, BS, hyperparameters=HP, ray_evidence=rays)
     m.update(*small_scans[0])
     before = m._blocks.to_arrays()
+    counts = None if m.evidence is None else m.evidence.table.counts.copy()
     rng = np.random.default_rng(0)
     far = rng.uniform(-500.0, 500.0, (20_000, 3))  # 20 k points over a kilometre
-    with (
-        config.override(max_memory=512 * 2**20),
-        pytest.raises(InputError, match=r"touching \d+ blocks .*GiB.*split the scan"),
-    ):
+    with config.override(max_memory=512 * 2**20), pytest.raises(InputError, match=message):
         m.update(far, [0.0, 0.0, 0.0])
     assert m.n_updates == 1
     for k, v in m._blocks.to_arrays().items():
         np.testing.assert_array_equal(v, before[k])
+    if counts is not None:
+        np.testing.assert_array_equal(m.evidence.table.counts, counts)
 
 
 @pytest.mark.parametrize("update", ["cell", "block"])

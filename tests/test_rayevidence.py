@@ -40,7 +40,13 @@ def as_dict(ev: RayEvidence, table: EvidenceTable) -> dict:
     }
 
 
-def test_scan_counts_equal_a_naive_loop():
+@pytest.mark.parametrize(("chunk", "dense_max"), [(4_000_000, 8_000_000), (7, 8_000_000), (50, 0)])
+def test_scan_counts_equal_a_naive_loop(monkeypatch, chunk, dense_max):
+    """Whatever the chunking of the samples and the dense or sparse accumulation."""
+    import gpmap3d.rayevidence as rev
+
+    monkeypatch.setattr(rev, "_CHUNK", chunk)
+    monkeypatch.setattr(rev, "_DENSE_MAX", dense_max)
     rng = np.random.default_rng(0)
     origins = rng.uniform(-0.05, 0.05, (40, 3))
     points = origins + rng.normal(size=(40, 3)) * 0.1

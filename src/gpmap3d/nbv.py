@@ -67,7 +67,6 @@ import numpy as np
 
 from ._validation import check_choice, check_int, check_positive
 from .exceptions import InputError
-from .occupancy import plsc
 from .raycast import RayCaster
 from .sensors.depth import check_intrinsics, check_pose
 
@@ -361,9 +360,9 @@ def _batch_gain(m, grid, o, d, t_start, n, n_ray, k0, v_s, measure, visibility):
     if visibility:
         # P(ray reaches sample) = Π (1 − p) over the samples before it on its ray; a cell
         # takes the largest over the rays and samples that see it.
-        # The map's occupancy (PLSC, :meth:`GPMap.occupancy`) of each cell; 0.5 at the prior.
-        alpha, beta = m.occupancy_alpha, m.occupancy_beta
-        p = np.clip(plsc(mean, var, alpha, beta, prior_var=k0), 0.0, _P_MAX)
+        # The map's occupancy (:meth:`GPMap.occupancy`: PLSC and the rays' counts) of
+        # each cell; 0.5 at the prior where no ray passed.
+        p = np.clip(m._occupancy((cijk + 0.5) * res, mean, var), 0.0, _P_MAX)
         log_free = np.log1p(-p[inverse])
         cum = np.cumsum(log_free) - log_free  # exclusive, over all samples
         w_sample = np.exp(cum - cum[start[ray]])

@@ -25,13 +25,17 @@ from __future__ import annotations
 import numpy as np
 
 from . import blocks as _blocks
+from . import memory
 from .exceptions import InputError
 
 __all__ = ["EvidenceTable", "RayEvidence"]
 
-#: Largest dense box (lattice cells) a scan's counts are accumulated in before the
-#: sparse fallback (np.bincount over a box is several times faster than np.unique).
-_DENSE_MAX = 64_000_000
+#: Largest dense box (lattice cells, 16 bytes each) a scan's counts are accumulated in
+#: before the sparse fallback (np.bincount over a box is several times faster than
+#: np.unique).
+_DENSE_MAX = 8_000_000
+#: Samples processed at once (bounds the temporaries, about 64 bytes a sample).
+_CHUNK = 4_000_000
 
 # The 8 corners of a lattice cell, for trilinear reads.
 _CORNERS = np.array([(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1)])
@@ -111,6 +115,12 @@ class RayEvidence:
         from a random offset (so a sample count estimates the length crossed, without
         bias); each sample adds 1 to the miss count of its lattice cell, each hit 1 to
         the hit count of its own.
+
+        Raises
+        ------
+        InputError
+            A point beyond the lattice's range, or counts that would exceed the memory
+            limit (:func:`gpmap3d.memory.check`; rays kilometres long, say).
         """
         points = np.asarray(points, np.float64) / self.edge  # lattice units from here on
         origins = np.asarray(origins, np.float64) / self.edge
@@ -120,32 +130,55 @@ class RayEvidence:
         n = np.maximum(np.floor(length - self.margin / self.edge), 0).astype(np.int64)
         # A segment lies in the box of its ends, so they bound every sample's index; one
         # cell of padding absorbs float32 rounding at the box's faces.
-        ends = np.floor(np.concatenate([points, origins]))
-        lo, hi = self._index_range(ends)
+        lo, hi = self._index_range(np.floor(np.concatenate([points, origins])))
         lo, shape = lo - 1, hi - lo + 3
-        dense = np.prod(shape.astype(np.float64)) <= _DENSE_MAX
+        box = float(np.prod(shape.astype(np.float64)))
+        dense = box <= _DENSE_MAX
+        samples = float(n.sum())
+        # Dense: two count arrays over the box; sparse: a code and counts per sample at
+        # worst. Plus one chunk's temporaries.
+        need = (16 * box if dense else 40 * samples) + 64 * min(samples, _CHUNK)
+        memory.check(
+            need,
+            f"the ray evidence of a scan of {len(n)} rays ({samples:.3g} samples of {self.edge} m)",
+            "split the scan, drop its farthest hits, or use GPMap(..., ray_evidence=False)",
+        )
         hits = self._flat(list((np.floor(points).astype(np.int64) - lo).T), lo, shape, dense)
         # Box-relative coordinates are small and positive: float32 places a sample in its
         # cell up to ~1e-5 of a cell (truncation is floor here), at half the cost.
         start = (origins - lo).astype(np.float32)
         step = unit.astype(np.float32)
-        t = np.arange(int(n.sum()), dtype=np.float32)
-        t -= np.repeat((np.cumsum(n) - n).astype(np.float32), n)
-        t += np.repeat(self.rng.random(len(n), dtype=np.float32), n)
-        idx = [
-            (np.repeat(start[:, a], n) + t * np.repeat(step[:, a], n)).astype(np.int64)
-            for a in range(3)
-        ]
-        miss = self._flat(idx, lo, shape, dense)
+        phase = self.rng.random(len(n), dtype=np.float32)
+        ends = np.cumsum(n)
+        miss = np.zeros(int(box) if dense else 0, np.int64)
+        parts = []
+        first = 0
+        while first < len(n):  # rays in groups of at most _CHUNK samples
+            done = int(ends[first - 1]) if first else 0
+            stop = max(int(np.searchsorted(ends, done + _CHUNK, side="right")), first + 1)
+            r = slice(first, min(stop, len(n)))
+            k = n[r]
+            t = np.arange(int(k.sum()), dtype=np.float32)
+            t -= np.repeat((np.cumsum(k) - k).astype(np.float32), k)
+            t += np.repeat(phase[r], k)
+            idx = [
+                (np.repeat(start[r, a], k) + t * np.repeat(step[r, a], k)).astype(np.int64)
+                for a in range(3)
+            ]
+            flat = self._flat(idx, lo, shape, dense)
+            if dense:
+                miss += np.bincount(flat, minlength=len(miss))
+            else:
+                parts.append(flat)
+            first = r.stop
         if dense:
-            size = int(shape.prod())
-            counts = np.stack(
-                [np.bincount(miss, minlength=size), np.bincount(hits, minlength=size)], 1
-            )
-            cells = np.flatnonzero(counts.any(axis=1))
+            hit = np.bincount(hits, minlength=len(miss))
+            cells = np.flatnonzero((miss > 0) | (hit > 0))
             codes = _blocks.encode(np.stack(np.unravel_index(cells, shape), axis=1) + lo)
             order = np.argsort(codes)  # row-major box order is not code order
-            return EvidenceTable(codes[order], counts[cells][order].astype(np.float64))
+            counts = np.stack([miss[cells], hit[cells]], axis=1)[order].astype(np.float64)
+            return EvidenceTable(codes[order], counts)
+        miss = np.concatenate([*parts, np.zeros(0, np.int64)])
         codes, inverse = np.unique(np.concatenate([miss, hits]), return_inverse=True)
         value = np.zeros((len(codes), 2))
         np.add.at(value, (inverse, np.repeat([0, 1], [len(miss), len(hits)])), 1.0)

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gpmap3d import GPMap
+from gpmap3d import GPMap, ckernel, config
 from gpmap3d.datasets import synthetic as sy
 from gpmap3d.exceptions import InputError
 from gpmap3d.occupancy import fit_occupancy_model, plsc
@@ -40,13 +40,25 @@ def as_dict(ev: RayEvidence, table: EvidenceTable) -> dict:
     }
 
 
-@pytest.mark.parametrize(("chunk", "dense_max"), [(4_000_000, 8_000_000), (7, 8_000_000), (50, 0)])
-def test_scan_counts_equal_a_naive_loop(monkeypatch, chunk, dense_max):
-    """Whatever the chunking of the samples and the dense or sparse accumulation."""
+COMPILED = pytest.mark.skipif(
+    not ckernel.ray_counts_available(), reason="the compiled ray counts are not built"
+)
+PATHS = [
+    pytest.param(True, 4_000_000, 8_000_000, marks=COMPILED, id="compiled"),
+    pytest.param(False, 4_000_000, 8_000_000, id="numpy-dense"),
+    pytest.param(False, 7, 8_000_000, id="numpy-chunked"),
+    pytest.param(False, 50, 0, id="numpy-sparse"),
+]
+
+
+@pytest.mark.parametrize(("compiled", "chunk", "dense_max"), PATHS)
+def test_scan_counts_equal_a_naive_loop(monkeypatch, compiled, chunk, dense_max):
+    """Whatever the path: compiled, numpy in chunks, dense or sparse accumulation."""
     import gpmap3d.rayevidence as rev
 
     monkeypatch.setattr(rev, "_CHUNK", chunk)
     monkeypatch.setattr(rev, "_DENSE_MAX", dense_max)
+    monkeypatch.setattr(config.settings, "compiled_kernel", compiled)
     rng = np.random.default_rng(0)
     origins = rng.uniform(-0.05, 0.05, (40, 3))
     points = origins + rng.normal(size=(40, 3)) * 0.1
@@ -56,6 +68,42 @@ def test_scan_counts_equal_a_naive_loop(monkeypatch, chunk, dense_max):
     got, want = as_dict(ev, table), naive_counts(3, points, origins, EDGE, 2 * EDGE)
     assert got.keys() == want.keys()
     assert all(got[k] == want[k] for k in want)
+
+
+@COMPILED
+def test_compiled_counts_equal_numpy_on_a_large_scan():
+    """4,000 rays of 1.3 m at 4 mm lattice cells (the bunny's scans): the same float32
+    arithmetic, so the same table."""
+    rng = np.random.default_rng(7)
+    origins = np.tile([0.0, 0.2, 1.3], (4000, 1))
+    points = rng.normal(0.0, 0.05, (4000, 3)) + np.array([0.0, 0.1, 0.0])
+    tables = []
+    for compiled in (True, False):
+        with config.override(compiled_kernel=compiled):
+            tables.append(RayEvidence(0.004, 0.004, seed=1).scan_table(points, origins))
+    np.testing.assert_array_equal(tables[0].codes, tables[1].codes)
+    np.testing.assert_array_equal(tables[0].counts, tables[1].counts)
+    assert tables[0].counts[:, 0].sum() > 1e6
+
+
+@COMPILED
+def test_compiled_counts_refuse_bad_arrays():
+    good = dict(
+        start=np.zeros((2, 3), np.float32),
+        step=np.ones((2, 3), np.float32),
+        phase=np.zeros(2, np.float32),
+        n=np.full(2, 5, np.int64),
+    )
+    for name, bad in [
+        ("start", np.zeros((2, 3))),  # float64
+        ("n", np.full(3, 5, np.int64)),  # wrong length
+        ("step", np.ones((3, 2), np.float32).T),  # not contiguous
+    ]:
+        with pytest.raises(ValueError, match=name):
+            ckernel.ray_counts(**{**good, name: bad}, shape=(4, 4, 4))
+    # Samples beyond the box are counted at its face, never written outside it.
+    box = ckernel.ray_counts(**good, shape=(2, 2, 2))
+    assert box.sum() == 10 and box[-1] == 8
 
 
 def test_parallel_rays_count_one_per_cell_they_cross():

@@ -187,7 +187,53 @@ py_pair_cov(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* Ray sample counts for gpmap3d.rayevidence (plain C: no AVX2 needed, any x86-64).
+ *
+ * Why this exists: numpy materialises every sample of every ray (the bunny's four scans
+ * are 4.5 M samples, a 3DMatch frame over 20 M) as several arrays of floats and indices
+ * before np.bincount; here each sample is a few registers and one increment. Ray i
+ * starts at start[i] (lattice units, relative to the box corner) and steps along
+ * step[i] (unit length); sample k lies at start + (k + phase[i]) step, computed in
+ * float32 as numpy's path does, and adds 1 to box[(x·sy + y)·sz + z]. Indices are
+ * clamped into the box, so a wrong call cannot write outside it. */
+static void
+ray_count(const float *start, const float *step, const float *phase, const int64_t *n,
+          long N, long sx, long sy, long sz, int64_t *box)
+{
+    for (long i = 0; i < N; i++) {
+        const float ox = start[3 * i], oy = start[3 * i + 1], oz = start[3 * i + 2];
+        const float ux = step[3 * i], uy = step[3 * i + 1], uz = step[3 * i + 2];
+        for (int64_t k = 0; k < n[i]; k++) {
+            const float t = (float)k + phase[i];
+            long x = (long)(ox + t * ux), y = (long)(oy + t * uy), z = (long)(oz + t * uz);
+            x = x < 0 ? 0 : (x >= sx ? sx - 1 : x);
+            y = y < 0 ? 0 : (y >= sy ? sy - 1 : y);
+            z = z < 0 ? 0 : (z >= sz ? sz - 1 : z);
+            box[(x * sy + y) * sz + z] += 1;
+        }
+    }
+}
+
+static PyObject *
+py_ray_count(PyObject *self, PyObject *args)
+{
+    unsigned long long start, step, phase, n, box;
+    long N, sx, sy, sz;
+    if (!PyArg_ParseTuple(args, "KKKKllllK", &start, &step, &phase, &n, &N, &sx, &sy, &sz,
+                          &box))
+        return NULL;
+    Py_BEGIN_ALLOW_THREADS
+    ray_count((const float *)(uintptr_t)start, (const float *)(uintptr_t)step,
+              (const float *)(uintptr_t)phase, (const int64_t *)(uintptr_t)n, N, sx, sy, sz,
+              (int64_t *)(uintptr_t)box);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
+    {"ray_count", py_ray_count, METH_VARARGS,
+     "ray_count(start, step, phase, n, N, sx, sy, sz, box): raw pointers; use "
+     "gpmap3d.ckernel.ray_counts instead."},
     {"cpu_supported", py_cpu_supported, METH_NOARGS,
      "cpu_supported() -> bool: whether this CPU has AVX2 and FMA, which the other "
      "functions need."},

@@ -1,5 +1,6 @@
 """The compiled Matérn-3/2 × sparse covariance (``_ckernel.c``) on plain float64 or float32
-CPU tensors.
+CPU tensors, and the compiled ray sample counts of :mod:`gpmap3d.rayevidence` (numpy
+arrays).
 
 A leaf module: it imports nothing from gpmap3d but its own C extension, and reads no
 settings. :mod:`gpmap3d.kernels` decides when to use it (the kernel ``matern32*sparse``,
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 try:  # optional: built by setup.py on x86-64 Linux
@@ -22,7 +24,13 @@ try:  # optional: built by setup.py on x86-64 Linux
 except ImportError:  # pragma: no cover - depends on the build machine
     _ckernel = None
 
-__all__ = ["available", "grid_covariance", "pair_covariance"]
+__all__ = [
+    "available",
+    "grid_covariance",
+    "pair_covariance",
+    "ray_counts",
+    "ray_counts_available",
+]
 
 
 def available() -> bool:
@@ -172,3 +180,49 @@ def grid_covariance(
         *scalars, out.data_ptr(), threads or torch.get_num_threads(), x.dtype == torch.float32,
     )  # fmt: skip
     return out
+
+
+def ray_counts_available() -> bool:
+    """Whether the extension has :func:`ray_counts` (plain C: any x86-64 CPU)."""
+    return _ckernel is not None and hasattr(_ckernel, "ray_count")
+
+
+def ray_counts(start, step, phase, n, shape) -> np.ndarray:
+    """Count ray samples in a box of lattice cells (for :mod:`gpmap3d.rayevidence`).
+
+    Parameters
+    ----------
+    start, step : (N, 3) float32 arrays
+        Each ray's origin, in lattice units relative to the box corner, and its unit
+        direction.
+    phase : (N,) float32 array
+        Offset of each ray's first sample, in [0, 1).
+    n : (N,) int64 array
+        Samples per ray; sample k lies at ``start + (k + phase) step``.
+    shape : (3,) ints
+        The box, lattice cells per axis; every sample must lie inside it (indices are
+        clamped, so a sample outside is counted at the face, never written outside).
+
+    Returns
+    -------
+    (prod(shape),) int64 array
+        Samples per cell, in row-major order of the box.
+    """
+    if not ray_counts_available():
+        raise ValueError("ckernel: the compiled ray counts are not built")
+    arrays = {"start": (start, np.float32, 2), "step": (step, np.float32, 2)}
+    arrays |= {"phase": (phase, np.float32, 1), "n": (n, np.int64, 1)}
+    N = len(n)
+    for name, (a, dtype, ndim) in arrays.items():
+        want = (N, 3) if ndim == 2 else (N,)
+        if not isinstance(a, np.ndarray) or a.dtype != dtype or a.shape != want:
+            raise ValueError(f"ckernel: `{name}` must be a {dtype.__name__} array {want}")
+        if not a.flags.c_contiguous:
+            raise ValueError(f"ckernel: `{name}` must be C-contiguous")
+    sx, sy, sz = (int(v) for v in shape)
+    if min(sx, sy, sz) < 1:
+        raise ValueError(f"ckernel: box shape {shape} must be positive")
+    box = np.zeros(sx * sy * sz, np.int64)
+    ptr = [a.ctypes.data for a in (start, step, phase, n)]
+    _ckernel.ray_count(*ptr, N, sx, sy, sz, box.ctypes.data)
+    return box

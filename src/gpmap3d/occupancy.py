@@ -69,40 +69,11 @@ def default_plsc(resolution: float) -> tuple[float, float]:
     return 10.0 / resolution, 0.0
 
 
-def fit_plsc(
-    mean: np.ndarray,
-    var: np.ndarray,
-    labels: np.ndarray,
-    *,
-    alpha0: float,
-    beta0: float,
-    prior_var: float | None = None,
-) -> tuple[float, float]:
-    """Fit α > 0 and β by maximum likelihood of binary labels.
-
-    Parameters
-    ----------
-    mean, var : (M,) arrays
-        Posterior at the labelled points.
-    labels : (M,) array of bool or {0, 1}
-        1 / True for occupied.
-    alpha0, beta0 : float
-        Starting values.
-    prior_var : float, optional
-        σ0², as in :func:`plsc`.
-
-    Returns
-    -------
-    alpha, beta : float
-
-    Raises
-    ------
-    InputError
-        Mismatched lengths, non-binary labels, or a single class.
-    """
-    return fit_occupancy_model(mean, var, labels, alpha0=alpha0, beta0=beta0, prior_var=prior_var)[
-        :2
-    ]
+def fit_plsc(mean: np.ndarray, var: np.ndarray, labels: np.ndarray, **start) -> tuple[float, float]:
+    """Fit α > 0 and β by maximum likelihood of binary labels: :func:`fit_occupancy_model`
+    without ray evidence (``start``: ``alpha0``, ``beta0`` and optionally ``prior_var``);
+    returns ``(α, β)``."""
+    return fit_occupancy_model(mean, var, labels, **start)[:2]
 
 
 def fit_occupancy_model(
@@ -116,9 +87,29 @@ def fit_occupancy_model(
     evidence: np.ndarray | None = None,
 ) -> tuple[float, float, float, float]:
     """Fit PLSC α > 0, β and the ray-evidence weights γ, η ≥ 0 of :func:`plsc` by
-    maximum likelihood of binary labels; γ = η = 0 without ``evidence`` (M, 2).
+    maximum likelihood of binary labels.
 
-    Other parameters and errors as :func:`fit_plsc`; returns ``(α, β, γ, η)``.
+    Parameters
+    ----------
+    mean, var : (M,) arrays
+        Posterior at the labelled points.
+    labels : (M,) array of bool or {0, 1}
+        1 / True for occupied.
+    alpha0, beta0 : float
+        Starting values.
+    prior_var : float, optional
+        σ0², as in :func:`plsc`.
+    evidence : (M, 2) array, optional
+        The rays' miss and hit counts at the points; None: γ = η = 0 (plain PLSC).
+
+    Returns
+    -------
+    alpha, beta, gamma, eta : float
+
+    Raises
+    ------
+    InputError
+        Mismatched lengths, non-binary labels, or a single class.
     """
     mean = np.asarray(mean, dtype=np.float64)
     var = np.asarray(var, dtype=np.float64)

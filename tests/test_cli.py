@@ -74,6 +74,10 @@ def test_parser_map_defaults_are_the_gpmap_defaults():
     assert GPMap(**map_params(a)).hyperparameters == want != GPMap().hyperparameters
     a = parser().parse_args(["map", "s.ply", "--sigma-f", "0.5", "--out", "o"])
     assert GPMap(**map_params(a)).hyperparameters["sigma_f"] == 0.5
+    # The rays' counts are on by default, as in GPMap, and one flag turns them off.
+    assert GPMap(**map_params(a)).ray_evidence is GPMap().ray_evidence is True
+    a = parser().parse_args(["map", "s.ply", "--no-ray-evidence", "--out", "o"])
+    assert GPMap(**map_params(a)).evidence is None
     ref = GPMap()
     assert ref.hyperparameters == {  # the README's table
         "sigma_f": 0.1078,

@@ -270,3 +270,19 @@ def test_own_scan_evidence_is_left_out_of_the_fit(room_maps):
     )
     got = (m.occupancy_alpha, m.occupancy_beta, *m.occupancy_weights)
     np.testing.assert_allclose(got, want, rtol=1e-9)
+
+
+def test_crop_drops_the_counts_outside_the_box():
+    from gpmap3d.blocks import decode
+
+    m = GPMap(0.05, 0.5)
+    for p, o in _room_scans():
+        m.update(p, o)
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([0.6, 0.6, 0.4])
+    inside = np.array([[0.3, 0.3, 0.2]])
+    before = m.evidence.read(inside)
+    m.crop(lo, hi)
+    idx = decode(m.evidence.table.codes)
+    edge = m.evidence.edge
+    assert len(idx) and np.all(idx >= np.floor(lo / edge)) and np.all(idx <= np.floor(hi / edge))
+    np.testing.assert_array_equal(m.evidence.read(inside), before)  # all 8 corners kept

@@ -2,7 +2,7 @@
 calibrated from the scans by default.
 
 :class:`MapOccupancy` is a base of :class:`~gpmap3d.GPMap` (which provides ``predict``,
-``cells``, ``calibration``, ``evidence``, ``resolution``, ``prior_variance``,
+``cells``, ``grid``, ``calibration``, ``evidence``, ``resolution``, ``prior_variance``,
 ``forgetting`` and the PLSC state ``_plsc`` (α, β, γ, η), ``_auto_plsc``,
 ``_plsc_stale``); the formulas are in :mod:`gpmap3d.occupancy` and
 :mod:`gpmap3d.rayevidence`.
@@ -78,8 +78,9 @@ class MapOccupancy:
         return self._occupancy(self._cell_centres(xyz), mean, var)
 
     def _cell_centres(self, xyz) -> np.ndarray:
-        xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-        return (np.floor(xyz / self.resolution) + 0.5) * self.resolution
+        """Centres (M, 3) of the cells holding points ``xyz (M, 3)`` (the grid's indexing)."""
+        ijk = self.grid.cells_of(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
+        return (ijk + 0.5) * self.resolution
 
     def unknown_variance(self) -> float:
         """Variance above which a cell is unknown: ``unknown_variance_ratio`` × prior."""

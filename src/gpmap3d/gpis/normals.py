@@ -19,7 +19,11 @@ tangent planes (the edges across a wall).
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
+
+from .. import threads
 
 __all__ = [
     "NORMAL_GAMMA",
@@ -81,12 +85,18 @@ def _visibility_votes(
     """Votes (N,): views that see a point from the side of its normal, minus the others."""
     centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
     radius = float(np.linalg.norm(pts - centre, axis=1).max())
+    eyes = centre + 3.0 * radius * fibonacci_directions(n_views)
     votes = np.zeros(len(pts))
-    for d in fibonacci_directions(n_views):
-        eye = centre + 3.0 * radius * d
-        seen = visible_points(pts, eye, gamma)
-        facing = np.einsum("ij,ij->i", normals[seen], eye - pts[seen])
-        votes[seen] += np.sign(facing)
+
+    # Qhull releases the GIL: the views' hulls run on the map's worker threads (1.5x on
+    # two). The votes are sums of ±1, exact in any order.
+    def hull(eye: np.ndarray) -> np.ndarray:
+        return visible_points(pts, eye, gamma)
+
+    with contextlib.closing(threads.ordered(hull, eyes, threads.worker_count())) as hulls:
+        for eye, seen in zip(eyes, hulls, strict=True):
+            facing = np.einsum("ij,ij->i", normals[seen], eye - pts[seen])
+            votes[seen] += np.sign(facing)
     return votes
 
 

@@ -1,9 +1,11 @@
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gpmap3d.blocks import BlockGrid
-from gpmap3d.surface import marching_cubes_blocks
+from gpmap3d.surface import _unique_rows, marching_cubes_blocks
 
 
 def sphere_field(grid, centre, radius, pad=1):
@@ -66,3 +68,17 @@ def test_no_surface_gives_empty_mesh():
         grid, np.zeros((0, 3), int), np.zeros((0, 125)), np.zeros((0, 125))
     )
     assert len(v) == 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.tuples(*[st.integers(-3, 3)] * 3), min_size=1, max_size=40).map(
+        lambda rows: np.array(rows, dtype=np.int64) * 2**40 + 7
+    )
+)
+def test_unique_rows_matches_numpy_unique(q):
+    """The vertex merge's lexsort gives np.unique's first indices and inverse exactly."""
+    _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
+    got_first, got_inverse = _unique_rows(q)
+    np.testing.assert_array_equal(got_first, first)
+    np.testing.assert_array_equal(got_inverse, inverse.reshape(-1))

@@ -152,11 +152,26 @@ def marching_cubes_cells(
     # Merge the copies of vertices on tile borders: both tiles interpolate the same edge
     # from the same two values, so the copies are equal; a fine quantum keeps distinct
     # vertices near a shared corner apart.
-    q = np.round(v * 2**20).astype(np.int64)
-    _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
-    v, vv, f = v[first], vv[first], inverse.reshape(-1)[f]
+    first, inverse = _unique_rows(np.round(v * 2**20).astype(np.int64))
+    v, vv, f = v[first], vv[first], inverse[f]
     vertices = (v + 0.5) * resolution  # cell centres sit at (ijk + 0.5) * resolution
     return Mesh(vertices, f.astype(np.int64), np.maximum(vv, 0.0))
+
+
+def _unique_rows(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(q, axis=0, return_index=True, return_inverse=True)[1:]`` for int (N, 3).
+
+    The same first indices and inverse (rows in the same lexicographic order), by a
+    stable ``lexsort``: ``np.unique`` with ``axis`` sorts the rows as opaque bytes,
+    2-3x slower on a mesh's vertices.
+    """
+    order = np.lexsort((q[:, 2], q[:, 1], q[:, 0]))
+    qs = q[order]
+    new = np.ones(len(q), dtype=bool)
+    new[1:] = (qs[1:] != qs[:-1]).any(axis=1)
+    inverse = np.empty(len(q), dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return order[new], inverse
 
 
 def _valid_crossing_cubes(vol: np.ndarray, ok: np.ndarray, level: float) -> np.ndarray:

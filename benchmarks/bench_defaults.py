@@ -12,7 +12,9 @@ hyperparameters, one origin per scan; ``--trained``: the map's own scale-aware s
 142,885 band cells within 1 cm of the zippered mesh: occupancy AUC / F1 / Brier with the
 map's own PLSC and with α = 1000, β = 0 fixed; the 95% coverage and NLPD of the true
 signed distances on observed cells; and the mean / median accuracy and F@1 / F@2 mm of
-``mesh()`` against the zippered mesh.
+``mesh()`` against the zippered mesh; and under ``"reach"`` what bounds that mesh's recall:
+the share of the reference within 2 / 5 mm of a hit point and the recall of the mesh
+with no variance cut.
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ import argparse
 import json
 import sys
 import time
+
+import numpy as np
+from scipy.spatial import cKDTree
 
 from gpmap3d import GPMap
 from gpmap3d import evaluation as ev
@@ -53,7 +58,23 @@ def score(m: GPMap, data) -> dict:
     s = ev.surface_scores(mesh.vertices, mesh.faces, data.vertices, data.faces)
     out["mesh_mm"] = {"mean": s.accuracy * 1e3, "median": s.accuracy_median * 1e3}
     out["F1mm"], out["F2mm"] = s.fscore[0.001], s.fscore[0.002]
+    out["reach"] = reach(m, data)
     return out
+
+
+def reach(m: GPMap, data) -> dict:
+    """What bounds the mesh's recall: the reference surface within 2 / 5 mm of a hit point,
+    and the recall at 1 / 2 mm of the mesh with no variance cut (every zero crossing)."""
+    ref = ev.sample_surface(data.vertices, data.faces, 100_000, seed=1)
+    hits = np.concatenate([scan.points for scan in data.scans])
+    near = cKDTree(hits).query(ref)[0]
+    uncut = m.mesh(variance_threshold=None)
+    d = ev.point_mesh_distance(ref, uncut.vertices, uncut.faces)
+    return {
+        "ref_within_2mm_of_a_hit": float(np.mean(near < 0.002)),
+        "ref_within_5mm_of_a_hit": float(np.mean(near < 0.005)),
+        "recall_uncut": [float(np.mean(d < 0.001)), float(np.mean(d < 0.002))],
+    }
 
 
 def main(argv=None) -> int:

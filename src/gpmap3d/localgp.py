@@ -28,6 +28,7 @@ __all__ = [
     "cholesky_jitter",
     "fit",
     "log_marginal_likelihood",
+    "lower_solve",
     "predict",
     "predict_covariance",
     "prior_factor",
@@ -188,15 +189,25 @@ def _mean_and_solve(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tenso
     # (B, 1, n) @ (B, n, Q): 6x faster than the same product as an einsum, which
     # transposes its operands first.
     mean = torch.bmm(gps.alpha[:, None, :], Ks)[:, 0]
-    # Alg. 2.1 line 5 -> v = L \ K*, solved as vᵀ = K*ᵀ L⁻ᵀ. K* row-major (B, n, Q) is
-    # the column-major (Q, n) matrix that this right-sided solve works on, so it runs in
-    # place in K*'s memory (no copy, no new buffer) on the CPU where no gradient needs K*:
-    # 3.5x faster than the left-sided solve for 100 points and 1000 cells (torch 2.13).
-    Kt = Ks.mT
-    if Ks.requires_grad or not Ks.is_contiguous() or Ks.device.type != "cpu":
-        return mean, torch.linalg.solve_triangular(gps.L.mT, Kt, upper=True, left=False).mT
-    torch.linalg.solve_triangular(gps.L.mT, Kt, upper=True, left=False, out=Kt)
-    return mean, Ks  # (B, n, Q), row-major: now V
+    # Alg. 2.1 line 5 -> v = L \ K*, in K*'s memory where it can (K* is not used again)
+    return mean, lower_solve(gps.L, Ks, overwrite=True)  # (B, n, Q), row-major
+
+
+def lower_solve(L: torch.Tensor, B: torch.Tensor, *, overwrite: bool = False) -> torch.Tensor:
+    """``L⁻¹ B`` (..., n, Q), row-major, for lower-triangular ``L`` (..., n, n) and ``B``.
+
+    Solved right-sided, as ``(Bᵀ L⁻ᵀ)ᵀ``: a row-major ``B`` is the column-major (Q, n)
+    matrix that LAPACK's right-sided solve works on. With ``overwrite``, the solve runs
+    in place in ``B``'s memory (no copy, no new buffer) when ``B`` is a contiguous CPU
+    tensor that no gradient needs: 3.5x faster than the left-sided solve for 100 points
+    and 1000 cells (torch 2.13 CPU); out of place, 1.9x there and 1.3x on two threads for
+    1,000 × 20,000 in float64. The row-major result makes sums over ``n`` contiguous.
+    """
+    Bt = B.mT
+    if overwrite and not B.requires_grad and B.is_contiguous() and B.device.type == "cpu":
+        torch.linalg.solve_triangular(L.mT, Bt, upper=True, left=False, out=Bt)
+        return B
+    return torch.linalg.solve_triangular(L.mT, Bt, upper=True, left=False).mT
 
 
 def predict(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch.Tensor]:

@@ -37,7 +37,7 @@ import torch
 from .. import threads
 from ..config import settings
 from ..kernels import Kernel
-from ..localgp import cholesky_jitter
+from ..localgp import cholesky_jitter, lower_solve
 
 __all__ = ["BLOCK", "SGPRState", "cross_covariance", "kernel_mean", "sgpr_bound", "sgpr_predict"]
 
@@ -235,16 +235,6 @@ def _sum_of_squares(t: torch.Tensor) -> torch.Tensor:
     return (t * t if t.requires_grad else t.square_()).sum(0)
 
 
-def _lower_solve(L: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
-    """``L⁻¹ B`` (m, Q), row-major, for lower-triangular ``L`` (m, m) and ``B`` (m, Q).
-
-    Solved as ``(Bᵀ L⁻ᵀ)ᵀ``: for row-major ``B`` the right-sided solve measured 1.3x faster
-    on two threads (1,000 inducing inputs, 20,000 queries, float64; equal on one) and its
-    row-major result makes the column sums of :func:`_sum_of_squares` contiguous.
-    """
-    return torch.linalg.solve_triangular(L.mT, B.mT, upper=True, left=False).mT
-
-
 def sgpr_predict(
     state: SGPRState, Xq: torch.Tensor, *, variance: bool = True
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -259,8 +249,8 @@ def sgpr_predict(
     mean = Kmq.T @ state.w
     # The variance by triangular solves, not by a precomputed Kmm⁻¹ − (Kmm + KΛ⁻¹K)⁻¹:
     # that form cancels digits of k** near the data, where the variance is smallest.
-    t1 = _lower_solve(state.Lm, Kmq)
-    t2 = _lower_solve(state.LB, t1)
+    t1 = lower_solve(state.Lm, Kmq)
+    t2 = lower_solve(state.LB, t1)
     k0 = state.kernel.variance(state.theta)
     var = (k0 - _sum_of_squares(t1) + _sum_of_squares(t2)).clamp(settings.variance_floor * k0, k0)
     return mean, var

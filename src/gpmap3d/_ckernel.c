@@ -9,6 +9,12 @@
  * gpmap3d.ckernel checks it against the torch formula; torch remains the path for
  * gradients, GPUs and every other kernel.
  *
+ * The local GPs' Cholesky factors and variance solve are here too, for the same reason:
+ * LAPACK (MKL in torch 2.13 CPU) is slow at their size. Its potrf reaches 5 GFLOP/s on a
+ * batch of 100 × 100 matrices and its triangular solve with 1,000 right-hand sides runs
+ * at a third of the speed of a matrix product of that shape; the loops below are 2x and
+ * 2.5x faster there (float32, one thread; tests/test_clinalg.py checks their numbers).
+ *
  * The file is compiled with -O3 -ffast-math -fopenmp (see setup.py, which builds it on
  * x86-64 Linux only); the inputs are finite (validated upstream), which -ffast-math
  * assumes. Only the three compute functions below are compiled for AVX2 + FMA (the
@@ -23,6 +29,7 @@
 #include <omp.h>
 #include <stdint.h>
 #include <stdlib.h>
+#include <string.h>
 
 /* The sparse factor in w = 1 - r/ℓ_s (Kernel Sparse.correlation_),
  *     c(w) = ((2 + cos 2πw) w - 3 sin(2πw) / 2π) / 3,
@@ -66,9 +73,16 @@ static int cpu_ok = 0;
  * they are within 4.6e-9 relative of g (mpmath, 40 digits), far below float's 6e-8,
  * and the 8 Horner steps saved make the float32 kernel 1.7x faster (CPU time). NG is the
  * number of terms. */
+/* 32-byte vectors (GCC's vector extensions) for lower_sumsq: NV of them make a tile of
+ * TW values per row. */
+typedef double v4d __attribute__((vector_size(32)));
+typedef float v8f __attribute__((vector_size(32)));
+#define NV 8
 #define T double
 #define GC G
 #define NG 18
+#define VEC v4d
+#define TW 32
 #define SUF(name) name##_f64
 #define EXP exp
 #define SQRT sqrt
@@ -81,6 +95,8 @@ static int cpu_ok = 0;
 #undef EXP
 #undef SQRT
 #undef FMAX
+#undef VEC
+#undef TW
 #define T float
 #define GC G32
 #define NG 10
@@ -88,7 +104,12 @@ static int cpu_ok = 0;
 #define EXP expf
 #define SQRT sqrtf
 #define FMAX fmaxf
+#define VEC v8f
+#define TW 64
 #include "_ckernel_body.h"
+#undef VEC
+#undef TW
+#undef NV
 #undef T
 #undef GC
 #undef NG
@@ -105,7 +126,8 @@ static double *
 scratch_for(int threads, long per_thread)
 {
     const size_t n = (size_t)threads * (size_t)(per_thread > 0 ? per_thread : 1);
-    double *s = malloc(sizeof(double) * n);
+    /* 64-byte aligned (lower_sumsq keeps 32-byte vectors in it), a whole number of lines */
+    double *s = aligned_alloc(64, (sizeof(double) * n + 63) / 64 * 64);
     if (s == NULL)
         PyErr_NoMemory();
     return s;
@@ -187,6 +209,55 @@ py_pair_cov(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+static PyObject *
+py_cholesky(PyObject *self, PyObject *args)
+{
+    unsigned long long A, L, info;
+    long nb, n;
+    int threads, single;
+    if (!check_cpu())
+        return NULL;
+    if (!PyArg_ParseTuple(args, "KllKKip", &A, &nb, &n, &L, &info, &threads, &single))
+        return NULL;
+    threads = threads > 0 ? threads : 1;
+    Py_BEGIN_ALLOW_THREADS
+    if (single)
+        cholesky_f32((const float *)(uintptr_t)A, nb, n, (float *)(uintptr_t)L,
+                     (int64_t *)(uintptr_t)info, threads);
+    else
+        cholesky_f64((const double *)(uintptr_t)A, nb, n, (double *)(uintptr_t)L,
+                     (int64_t *)(uintptr_t)info, threads);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+static PyObject *
+py_lower_sumsq(PyObject *self, PyObject *args)
+{
+    unsigned long long L, K, vv;
+    long nb, n, Q;
+    int threads, single;
+    if (!check_cpu())
+        return NULL;
+    if (!PyArg_ParseTuple(args, "KllKlKip", &L, &nb, &n, &K, &Q, &vv, &threads, &single))
+        return NULL;
+    threads = threads > 0 ? threads : 1;
+    /* n tile rows of 256 bytes per thread, counted in doubles */
+    double *scratch = scratch_for(threads, n * 32);
+    if (scratch == NULL)
+        return NULL;
+    Py_BEGIN_ALLOW_THREADS
+    if (single)
+        lower_sumsq_f32((const float *)(uintptr_t)L, nb, n, (const float *)(uintptr_t)K, Q,
+                        (float *)(uintptr_t)vv, (float *)scratch, threads);
+    else
+        lower_sumsq_f64((const double *)(uintptr_t)L, nb, n, (const double *)(uintptr_t)K, Q,
+                        (double *)(uintptr_t)vv, scratch, threads);
+    Py_END_ALLOW_THREADS
+    free(scratch);
+    Py_RETURN_NONE;
+}
+
 /* Ray sample counts for gpmap3d.rayevidence (plain C: no AVX2 needed, any x86-64).
  *
  * Why this exists: numpy materialises every sample of every ray (the bunny's four scans
@@ -245,11 +316,17 @@ static PyMethodDef methods[] = {
      "pair_cov(A, nb, Na, Bt, Nb, a, inv_ls, s2, out, threads, single): raw pointers, "
      "float32 if single else float64; use "
      "gpmap3d.ckernel instead."},
+    {"cholesky", py_cholesky, METH_VARARGS,
+     "cholesky(A, nb, n, L, info, threads, single): raw pointers; use gpmap3d.ckernel "
+     "instead."},
+    {"lower_sumsq", py_lower_sumsq, METH_VARARGS,
+     "lower_sumsq(L, nb, n, K, Q, vv, threads, single): raw pointers; use gpmap3d.ckernel "
+     "instead."},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_ckernel",
-                                    "Fused Matérn-3/2 × sparse covariance (float64 and float32, CPU).",
+                                    "Fused Matérn-3/2 × sparse covariance and small-GP linear algebra (float64 and float32, CPU).",
                                     -1, methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC

@@ -71,3 +71,107 @@ SUF(pair_cov)(const T *A, long nb, long Na, const T *Bt, long Nb, T a, T inv_ls,
     }
 }
 
+
+/* Cholesky factors of nb symmetric positive definite n × n matrices, row-major: L (lower,
+ * zeros above the diagonal) from A's lower triangle. Computed as the upper factor U = Lᵀ,
+ * right-looking, so that every update is an axpy along a contiguous row of U (the
+ * dot-product form by rows is 4x slower at n = 100), then transposed in place. info[b] is
+ * 0, or LAPACK's 1-based order of the first leading minor that is not positive definite;
+ * then that L is all 0. */
+#pragma GCC push_options
+/* A NaN pivot must fail as it does in LAPACK: keep the comparison that -ffast-math's
+ * finite-math assumption would fold away. */
+#pragma GCC optimize("no-finite-math-only")
+static void
+SUF(cholesky)(const T *A, long nb, long n, T *L, int64_t *info, int threads)
+{
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (long b = 0; b < nb; ++b) {
+        const T *Ab = A + (size_t)b * (size_t)(n * n);
+        T *U = L + (size_t)b * (size_t)(n * n);
+        for (long i = 0; i < n; ++i) /* U = lower(A)ᵀ */
+            for (long j = i; j < n; ++j)
+                U[i * n + j] = Ab[j * n + i];
+        long bad = 0;
+        for (long k = 0; k < n; ++k) {
+            T *Uk = U + k * n;
+            if (!(Uk[k] > (T)0)) { /* also NaN */
+                bad = k + 1;
+                break;
+            }
+            const T d = SQRT(Uk[k]), r = (T)1 / d;
+            Uk[k] = d;
+            for (long j = k + 1; j < n; ++j)
+                Uk[j] *= r;
+            for (long i = k + 1; i < n; ++i) {
+                const T u = Uk[i];
+                T *restrict Ui = U + i * n;
+                for (long j = i; j < n; ++j)
+                    Ui[j] -= u * Uk[j];
+            }
+        }
+        if (bad) {
+            memset(U, 0, sizeof(T) * (size_t)(n * n));
+        } else {
+            for (long i = 0; i < n; ++i) /* L = Uᵀ, in place */
+                for (long j = i + 1; j < n; ++j) {
+                    U[j * n + i] = U[i * n + j];
+                    U[i * n + j] = (T)0;
+                }
+        }
+        info[b] = bad;
+    }
+}
+#pragma GCC pop_options
+
+/* The variance's sum of squares of the forward substitution V = L⁻¹ K:
+ * vv[b, q] = Σ_i V[b, i, q]², for L (nb, n, n) lower-triangular and K (nb, n, Q), both
+ * row-major; K is only read. Columns are done in tiles of TW (NV vectors of VL): a tile
+ * of V (n × TW, in `scratch`, n·TW values per thread) stays in the L1 cache while each
+ * row is computed from the rows above it with NV independent FMA chains. */
+static void
+SUF(lower_sumsq)(const T *L, long nb, long n, const T *K, long Q, T *vv, T *scratch,
+                 int threads)
+{
+    const long tiles = (Q + TW - 1) / TW;
+#pragma omp parallel num_threads(threads)
+    {
+        VEC *buf = (VEC *)(scratch + (size_t)omp_get_thread_num() * (size_t)(n * TW));
+#pragma omp for schedule(static)
+        for (long bt = 0; bt < nb * tiles; ++bt) {
+            const long b = bt / tiles, q0 = (bt % tiles) * TW;
+            const long w = Q - q0 < TW ? Q - q0 : TW;
+            const T *Lb = L + (size_t)b * (size_t)(n * n);
+            const T *Kb = K + (size_t)b * (size_t)(n * Q) + q0;
+            VEC s[NV];
+            for (int m = 0; m < NV; ++m)
+                s[m] = (VEC){0};
+            for (long i = 0; i < n; ++i) {
+                VEC acc[NV];
+                if (w == TW) {
+                    memcpy(acc, Kb + i * Q, sizeof acc);
+                } else { /* the last, partial tile: zero columns beyond Q */
+                    T *a = (T *)acc;
+                    for (long c = 0; c < TW; ++c)
+                        a[c] = c < w ? Kb[i * Q + c] : (T)0;
+                }
+                const T *Li = Lb + i * n;
+                for (long j = 0; j < i; ++j) {
+                    const T l = Li[j];
+                    const VEC *vj = buf + j * NV;
+                    for (int m = 0; m < NV; ++m)
+                        acc[m] -= l * vj[m];
+                }
+                const T r = (T)1 / Li[i];
+                for (int m = 0; m < NV; ++m) {
+                    acc[m] *= r;
+                    buf[i * NV + m] = acc[m];
+                    s[m] += acc[m] * acc[m];
+                }
+            }
+            const T *sv = (const T *)s;
+            for (long c = 0; c < w; ++c)
+                vv[(size_t)b * (size_t)Q + q0 + c] = sv[c];
+        }
+    }
+}

@@ -1,15 +1,17 @@
 """The compiled Matérn-3/2 × sparse covariance (``_ckernel.c``) on plain float64 or float32
-CPU tensors, and the compiled ray sample counts of :mod:`gpmap3d.rayevidence` (numpy
-arrays).
+CPU tensors, the compiled Cholesky factors and variance solve of the local GPs, and the
+compiled ray sample counts of :mod:`gpmap3d.rayevidence` (numpy arrays).
 
 A leaf module: it imports nothing from gpmap3d but its own C extension, and reads no
-settings. :mod:`gpmap3d.kernels` decides when to use it (the kernel ``matern32*sparse``,
-float64 or float32 CPU tensors, no gradient, ``config.settings.compiled_kernel`` on and
-:func:`available`) and hands over the tensors in the layout the C code reads. They are
-checked here (dtype, device, contiguity, shapes) before their pointers go to C, so a
-wrong call raises :class:`ValueError` instead of reading stray memory. The results
-agree with the torch formula to a few units in the last place of their type
-(``tests/test_ckernel.py``).
+settings. :mod:`gpmap3d.kernels` decides when to use the covariance (the kernel
+``matern32*sparse``, float64 or float32 CPU tensors, no gradient,
+``config.settings.compiled_kernel`` on and :func:`available`), :mod:`gpmap3d.localgp`
+when to use the linear algebra (the same conditions), and they hand over the tensors in
+the layout the C code reads. They are checked here (dtype, device, contiguity, shapes)
+before their pointers go to C, so a wrong call raises :class:`ValueError` instead of
+reading stray memory. The covariances agree with the torch formula to a few units in the
+last place of their type (``tests/test_ckernel.py``), the linear algebra with float64
+references to the accuracy of its type (``tests/test_clinalg.py``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,9 @@ except ImportError:  # pragma: no cover - depends on the build machine
 
 __all__ = [
     "available",
+    "cholesky",
     "grid_covariance",
+    "lower_sumsq",
     "pair_covariance",
     "ray_counts",
     "ray_counts_available",
@@ -180,6 +184,77 @@ def grid_covariance(
         *scalars, out.data_ptr(), threads or torch.get_num_threads(), x.dtype == torch.float32,
     )  # fmt: skip
     return out
+
+
+def cholesky(a: torch.Tensor, *, threads: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cholesky factors of a batch of small SPD matrices, as ``torch.linalg.cholesky_ex``.
+
+    Why: LAPACK's ``potrf`` (MKL in torch 2.13 CPU) reaches 5 GFLOP/s on a batch of
+    100 × 100 matrices, the size of the map's local GPs; a plain dot-product Cholesky on
+    the same batch is about 3× faster. For n of a few hundred and more torch is the
+    better choice (:func:`gpmap3d.localgp.cholesky_jitter` picks).
+
+    Parameters
+    ----------
+    a : (B, n, n) contiguous float64 or float32 CPU tensor
+        Symmetric positive definite; only the lower triangle is read.
+    threads : int, optional
+        OpenMP threads; default ``torch.get_num_threads()``.
+
+    Returns
+    -------
+    L : (B, n, n) tensor of ``a``'s dtype
+        Lower-triangular, zeros above the diagonal; all 0 where ``info`` is not.
+    info : (B,) int32 tensor
+        0, or the 1-based order of the first leading minor that is not positive
+        definite (LAPACK's ``potrf`` convention, as torch's ``info``).
+    """
+    _check(a, "a", (None, None, None))
+    nb, n = a.shape[0], a.shape[1]
+    if a.shape[2] != n:
+        raise ValueError(f"ckernel: `a` must hold square matrices, got shape {tuple(a.shape)}")
+    L = torch.empty_like(a)
+    info = torch.empty(nb, dtype=torch.int64)
+    _module().cholesky(
+        a.data_ptr(), nb, n, L.data_ptr(), info.data_ptr(),
+        threads or torch.get_num_threads(), a.dtype == torch.float32,
+    )  # fmt: skip
+    return L, info.to(torch.int32)
+
+
+def lower_sumsq(L: torch.Tensor, k: torch.Tensor, *, threads: int | None = None) -> torch.Tensor:
+    """``((L⁻¹ k)²).sum(-2)``: a GP's explained variance ``k*ᵀ Kn⁻¹ k*`` per test point.
+
+    Why: the triangular solve LAPACK offers (``trsm``; MKL in torch 2.13 CPU) runs at a
+    third of the speed of a matrix product of the same shape on the map's local GPs
+    (100 points, 1,000 cells); this forward substitution keeps a tile of ``L⁻¹ k`` in
+    the L1 cache, sums its squares on the way and never writes it out.
+
+    Parameters
+    ----------
+    L : (B, n, n) contiguous float64 or float32 CPU tensor
+        Lower-triangular Cholesky factors with a nonzero diagonal; the upper triangle
+        is not read.
+    k : (B, n, Q) contiguous CPU tensor of ``L``'s dtype
+        Cross-covariances; not modified.
+    threads : int, optional
+        OpenMP threads; default ``torch.get_num_threads()``.
+
+    Returns
+    -------
+    (B, Q) tensor of ``L``'s dtype
+    """
+    _check(L, "L", (None, None, None))
+    nb, n = L.shape[0], L.shape[1]
+    if L.shape[2] != n:
+        raise ValueError(f"ckernel: `L` must hold square matrices, got shape {tuple(L.shape)}")
+    _check(k, "k", (nb, n, None), L.dtype)
+    vv = torch.empty((nb, k.shape[2]), dtype=L.dtype)
+    _module().lower_sumsq(
+        L.data_ptr(), nb, n, k.data_ptr(), k.shape[2], vv.data_ptr(),
+        threads or torch.get_num_threads(), L.dtype == torch.float32,
+    )  # fmt: skip
+    return vv
 
 
 def ray_counts_available() -> bool:

@@ -286,10 +286,9 @@ def cell_increments(p: ScanProblem, executor=None) -> tuple[torch.Tensor, torch.
     dtype, dev = p.X.dtype, p.X.device
     dxi = torch.zeros((K, Q), dtype=dtype, device=dev)
     dlam = torch.zeros((K, Q), dtype=dtype, device=dev)
-    item = torch.finfo(dtype).bits // 8
 
     def nbytes(n: int) -> int:
-        return item * (3 * n * n + 4 * n * Q + 4 * Q)
+        return localgp.predict_bytes(n, Q, p.kernel, dtype, dev)
 
     wsum = torch.zeros((K, Q), dtype=dtype, device=dev) if p.fusion == "gpoe" else None
     batches = _run_batches(p, nbytes, _cell_batch, executor=executor)

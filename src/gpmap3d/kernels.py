@@ -411,7 +411,7 @@ def _compiled_enabled() -> bool:
     return settings.compiled_kernel and ckernel.available()
 
 
-def _compiled_matern32_sparse(xa, xb, theta) -> torch.Tensor:
+def _compiled_m32s(xa, xb, theta) -> torch.Tensor:
     """``matern32*sparse`` by :mod:`gpmap3d.ckernel`, in the layouts its C code reads."""
     params = {k: float(theta[k]) for k in ("sigma_f", "ell_m", "ell_s")}
     if isinstance(xb, Grid):
@@ -429,9 +429,16 @@ def _compiled_matern32_sparse(xa, xb, theta) -> torch.Tensor:
 #: Fused implementations by kernel :func:`structure`; :func:`fused_covariance` picks one.
 FUSED: dict[tuple[type[Kernel], ...], Fused] = {
     structure(Matern32() * Sparse()): Fused(
-        ckernel.DTYPES, "cpu", _compiled_enabled, _compiled_matern32_sparse
+        ckernel.DTYPES, "cpu", _compiled_enabled, _compiled_m32s
     ),
 }
+
+
+def has_fused(kernel: Kernel, dtype: torch.dtype, device: torch.device | str) -> bool:
+    """Whether :func:`fused_covariance` has an implementation for these tensors."""
+    impl = FUSED.get(structure(kernel))
+    ok = impl is not None and dtype in impl.dtypes
+    return ok and torch.device(device).type == impl.device_type and impl.enabled()
 
 
 def fused_covariance(
@@ -443,20 +450,14 @@ def fused_covariance(
     the points, grid axes and the hyperparameters the kernel reads are tensors of its
     dtype on its device type that do not require gradients.
     """
-    impl = FUSED.get(structure(kernel))
-    if impl is None or not impl.enabled():
+    if not has_fused(kernel, xa.dtype, xa.device):
         return None
     tensors = [xa, *(xb.axes if isinstance(xb, Grid) else (xb,))]
     tensors += [theta.get(k) for k in ("sigma_f", *kernel.uses)]
-    fits = all(
-        isinstance(t, torch.Tensor)
-        and t.dtype in impl.dtypes
-        and t.dtype == xa.dtype
-        and t.device.type == impl.device_type
-        and not t.requires_grad
-        for t in tensors
-    )
-    return impl.covariance if fits else None
+    same = (isinstance(t, torch.Tensor) and t.dtype == xa.dtype for t in tensors)
+    if all(same) and all(t.device == xa.device and not t.requires_grad for t in tensors):
+        return FUSED[structure(kernel)].covariance
+    return None
 
 
 def covariance_backend() -> str:

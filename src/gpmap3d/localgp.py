@@ -18,9 +18,10 @@ from collections.abc import Iterator, Mapping
 import numpy as np
 import torch
 
+from . import ckernel
 from .config import settings
 from .exceptions import NumericalError
-from .kernels import Grid, Kernel
+from .kernels import Grid, Kernel, has_fused
 
 __all__ = [
     "LocalGPs",
@@ -30,10 +31,59 @@ __all__ = [
     "log_marginal_likelihood",
     "lower_solve",
     "predict",
+    "predict_bytes",
     "predict_covariance",
     "prior_factor",
     "whitened_information",
 ]
+
+
+#: Largest matrix order for which the compiled Cholesky is used: above it LAPACK's
+#: blocked ``potrf`` is faster (2x slower at n = 300 in the tests' timing, 2x faster at 100).
+COMPILED_CHOLESKY_MAX_N = 128
+
+
+def _compiled_for(dtype: torch.dtype, device: torch.device | str) -> bool:
+    """Whether :mod:`gpmap3d.ckernel`'s linear algebra is built, switched on
+    (``settings.compiled_kernel``) and computes in ``dtype`` on ``device``."""
+    return (
+        settings.compiled_kernel
+        and torch.device(device).type == "cpu"
+        and dtype in ckernel.DTYPES
+        and ckernel.available()
+    )
+
+
+def _compiled(*tensors: torch.Tensor) -> bool:
+    """Whether :mod:`gpmap3d.ckernel`'s linear algebra applies to these tensors: built
+    and switched on, and they are float64 or float32 CPU tensors of one dtype that no
+    gradient needs."""
+    dtype = tensors[0].dtype
+    return _compiled_for(dtype, tensors[0].device) and all(
+        t.device.type == "cpu" and t.dtype == dtype and not t.requires_grad for t in tensors
+    )
+
+
+def predict_bytes(
+    n: int, q: int, kernel: Kernel, dtype: torch.dtype, device: torch.device | str
+) -> int:
+    """Memory of :func:`fit` and :func:`predict` for one GP of ``n`` points at ``q`` test
+    points without gradients, in bytes (for :func:`batch_plan`).
+
+    With the compiled kernel and linear algebra the cross-covariance is held once; on
+    the torch path also ``L⁻¹ K*`` and the kernel's temporaries.
+    """
+    item = torch.finfo(dtype).bits // 8
+    if _compiled_for(dtype, device) and has_fused(kernel, dtype, device):
+        return item * (2 * n * n + n * q + 6 * q)
+    return item * (3 * n * n + 4 * n * q + 4 * q)
+
+
+def _factor(A: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``torch.linalg.cholesky_ex(A)``, by the compiled Cholesky where it is faster."""
+    if A.dim() == 3 and A.shape[-1] <= COMPILED_CHOLESKY_MAX_N and _compiled(A):
+        return ckernel.cholesky(A.contiguous())
+    return torch.linalg.cholesky_ex(A)
 
 
 def cholesky_jitter(
@@ -63,7 +113,7 @@ def cholesky_jitter(
     NumericalError
         If a matrix fails even with the largest jitter.
     """
-    L, info = torch.linalg.cholesky_ex(A)
+    L, info = _factor(A)
     jitter = torch.zeros(A.shape[:-2], dtype=A.dtype, device=A.device)
     if not bool((info > 0).any()):
         return L, jitter
@@ -78,7 +128,7 @@ def cholesky_jitter(
     failed = info > 0
     while rel <= settings.jitter_max * (1 + 1e-9):
         jitter = torch.where(failed, scale * rel, jitter)
-        L, info = torch.linalg.cholesky_ex(A + jitter[..., None, None] * eye)
+        L, info = _factor(A + jitter[..., None, None] * eye)
         failed = info > 0
         if not bool(failed.any()):
             return L, jitter
@@ -164,8 +214,12 @@ def fit(
         return LocalGPs(X, y, valid, kernel, theta, Kn, None, None, torch.zeros_like(vm[:, 0]))
     # Alg. 2.1 line 2 -> L = cholesky(K + σ² I)
     L, jitter = cholesky_jitter(Kn)
-    # Alg. 2.1 line 3 -> alpha = L^T \ (L \ y)
-    alpha = torch.cholesky_solve(y[..., None], L)[..., 0]
+    # Alg. 2.1 line 3 -> alpha = L^T \ (L \ y); a row-major L (the compiled Cholesky's)
+    # is handed over as the column-major upper factor Lᵀ, which LAPACK reads without a copy
+    if L.is_contiguous():
+        alpha = torch.cholesky_solve(y[..., None], L.mT, upper=True)[..., 0]
+    else:
+        alpha = torch.cholesky_solve(y[..., None], L)[..., 0]
     return LocalGPs(X, y, valid, kernel, theta, Kn, L, alpha, jitter)
 
 
@@ -182,13 +236,18 @@ def _cross(gps: LocalGPs, Xq: torch.Tensor | Grid) -> torch.Tensor:
     return Ks.mul_(pad) if not Ks.requires_grad else Ks * pad
 
 
-def _mean_and_solve(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch.Tensor]:
-    """Posterior mean (B, Q) and ``V = L⁻¹ K*`` (B, n, Q) (Alg. 2.1, lines 4-5)."""
-    Ks = _cross(gps, Xq)  # (B, n, Q)
+def _mean(gps: LocalGPs, Ks: torch.Tensor) -> torch.Tensor:
+    """Posterior mean (B, Q) from the cross-covariance ``Ks`` (B, n, Q) (Alg. 2.1, line 4)."""
     # Alg. 2.1 line 4 -> mean = K*^T alpha
     # (B, 1, n) @ (B, n, Q): 6x faster than the same product as an einsum, which
     # transposes its operands first.
-    mean = torch.bmm(gps.alpha[:, None, :], Ks)[:, 0]
+    return torch.bmm(gps.alpha[:, None, :], Ks)[:, 0]
+
+
+def _mean_and_solve(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch.Tensor]:
+    """Posterior mean (B, Q) and ``V = L⁻¹ K*`` (B, n, Q) (Alg. 2.1, lines 4-5)."""
+    Ks = _cross(gps, Xq)  # (B, n, Q)
+    mean = _mean(gps, Ks)
     # Alg. 2.1 line 5 -> v = L \ K*, in K*'s memory where it can (K* is not used again)
     return mean, lower_solve(gps.L, Ks, overwrite=True)  # (B, n, Q), row-major
 
@@ -230,12 +289,19 @@ def predict(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch
     --------
     predict_covariance : the full (B, Q, Q) posterior covariance.
     """
-    mean, V = _mean_and_solve(gps, Xq)
+    Ks = _cross(gps, Xq)  # (B, n, Q)
+    mean = _mean(gps, Ks)
+    if _compiled(gps.L, Ks):
+        # Alg. 2.1 lines 5-6 -> v = L \ K*, v^T v, fused and without writing v out
+        vv = ckernel.lower_sumsq(gps.L.contiguous(), Ks.contiguous())
+    else:
+        # Alg. 2.1 line 5 -> v = L \ K*, in K*'s memory where it can
+        V = lower_solve(gps.L, Ks, overwrite=True)
+        # V is row-major, so the sum runs along its rows (vector_norm over dim 1 would
+        # be 7x slower on this layout); squared in place where no gradient needs V.
+        vv = (V * V).sum(1) if V.requires_grad else V.square_().sum(1)
     k0 = gps.kernel.variance(gps.theta)
     # Alg. 2.1 line 6 -> var = k** - v^T v, clamped against round-off
-    # V is row-major, so the sum runs along its rows (vector_norm over dim 1 would be 7x
-    # slower on this layout); squared in place where no gradient needs V.
-    vv = (V * V).sum(1) if V.requires_grad else V.square_().sum(1)
     var = (k0 - vv).clamp(settings.variance_floor * k0, k0)
     return mean, var
 

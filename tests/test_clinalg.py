@@ -171,3 +171,28 @@ def test_the_jitter_ladder_runs_on_the_compiled_path(rng):
     assert bool((jitter > 0).all())
     want = ones + jitter[:, None, None] * torch.eye(4, dtype=torch.float64)
     np.testing.assert_allclose((L @ L.mT).numpy(), want.numpy(), atol=1e-12)
+
+
+def test_float32_variances_stay_above_round_off(rng):
+    """With a noise far below float32's resolution of k0 (the bunny's trained σ_n), the
+    float32 variances must not claim more certainty than float64's: at the training
+    points the exact variance is about σ_n² = 1e-9 k0, below float32's resolution of k0,
+    and a floor of 1e-12 k0 let float32 claim 1,000 times less."""
+    hp = dict(sigma_f=0.1078, ell_m=0.05894, ell_s=0.06704, noise_std=3.35e-6)
+    X = rng.uniform(0, 0.02, (4, 100, 3))
+    y = 0.3 * (X[..., 0] - 0.01) + 0.2 * (X[..., 1] - 0.01) ** 2 / 0.02
+    Xq = np.concatenate([X[0], X[0] + 1e-4, rng.uniform(-0.005, 0.025, (300, 3))])
+    out = {}
+    for dtype in DTYPES:
+        theta = {k: torch.tensor(v, dtype=dtype) for k, v in hp.items()}
+        t = [torch.as_tensor(a, dtype=dtype) for a in (X, y, Xq)]
+        valid = torch.ones(4, 100, dtype=torch.bool)
+        gps = localgp.fit(t[0], t[1], valid, make_kernel("matern32*sparse"), theta)
+        out[dtype] = [v.double().numpy() for v in localgp.predict(gps, t[2])]
+    (m64, v64), (m32, v32) = out[torch.float64], out[torch.float32]
+    k0 = hp["sigma_f"] ** 2
+    assert v32.min() >= localgp.variance_floor(torch.float32) * k0 * (1 - 1e-6)
+    assert localgp.variance_floor(torch.float32) == torch.finfo(torch.float32).eps
+    assert localgp.variance_floor(torch.float64) == config.settings.variance_floor
+    assert (v32 / v64).min() > 0.5
+    assert np.max(np.abs(m32 - m64) / np.sqrt(v32)) < 1

@@ -32,7 +32,9 @@ class Settings:
         Largest relative jitter tried before :class:`~gpmap3d.exceptions.NumericalError`.
     variance_floor : float
         Smallest predictive variance, relative to the prior variance k(x, x). Negative or
-        tiny variances from round-off are clamped up to it.
+        tiny variances from round-off are clamped up to it, or up to the machine epsilon
+        of the arithmetic's type where that is larger (float32: 1.2e-7;
+        :func:`gpmap3d.localgp.variance_floor`).
     unknown_variance_ratio : float
         A cell whose variance exceeds this fraction of the prior variance is "unknown"
         (used by default for masking meshes and pictures).

@@ -50,10 +50,9 @@ import numpy as np
 import torch
 
 from . import blocks as _blocks
-from . import threads
+from . import localgp, threads
 from ._validation import check_choice, check_int, check_positive
 from .blocks import CHUNKINGS, BlockGrid
-from .config import settings
 from .engine import FUSIONS, expert_increments, gpoe_normaliser
 from .exceptions import InputError
 from .kernels import Hyperparameters, Kernel
@@ -178,12 +177,13 @@ class ChunkSpectra:
 
     def predict(self, sigma_f: float, noise_std: float) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean (C, q), metres, and variance (C, q), m², of every chunk at its queries,
-        the variance clamped to ``[variance_floor σ_f², σ_f²]`` as the map clamps it."""
+        the variance clamped to ``[floor σ_f², σ_f²]`` as the map clamps it
+        (:func:`gpmap3d.localgp.variance_floor`)."""
         d = 1.0 / (self.lam + (noise_std / sigma_f) ** 2)  # (C, n)
         mean = torch.bmm((d * self.u)[:, None, :], self.w)[:, 0]
         var = sigma_f**2 * (1.0 - torch.bmm(d[:, None, :], self.w2)[:, 0])
         k0 = sigma_f**2
-        return mean, var.clamp(settings.variance_floor * k0, k0)
+        return mean, var.clamp(localgp.variance_floor(var.dtype) * k0, k0)
 
 
 def fuse(

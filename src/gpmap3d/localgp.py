@@ -34,6 +34,7 @@ __all__ = [
     "predict_bytes",
     "predict_covariance",
     "prior_factor",
+    "variance_floor",
     "whitened_information",
 ]
 
@@ -269,6 +270,18 @@ def lower_solve(L: torch.Tensor, B: torch.Tensor, *, overwrite: bool = False) ->
     return torch.linalg.solve_triangular(L.mT, Bt, upper=True, left=False).mT
 
 
+def variance_floor(dtype: torch.dtype) -> float:
+    """Smallest predictive variance relative to the prior's, for arithmetic in ``dtype``.
+
+    ``settings.variance_floor``, but at least the type's machine epsilon: a variance is
+    ``k0 − k*ᵀ Kn⁻¹ k*``, and below a few units of ``k0``'s last place it is round-off.
+    In float32 (ε 1.2e-7) with the bunny's trained noise (σ_n 3.3 µm, σ_n²/σ_f² 1e-9) a
+    floor of 1e-12 let a few cells come out 7,000 standard deviations off and the band's
+    NLPD at 260; with ε it is −4.48, the float64 map's.
+    """
+    return max(settings.variance_floor, torch.finfo(dtype).eps)
+
+
 def predict(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch.Tensor]:
     """Posterior mean and variance of each GP (Kim & Kim's *independent* prediction, Eq. 9).
 
@@ -283,7 +296,7 @@ def predict(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch
     -------
     mean : (B, Q) tensor
     var : (B, Q) tensor
-        Clamped to ``[variance_floor * k0, k0]``.
+        Clamped to ``[variance_floor(dtype) * k0, k0]`` (:func:`variance_floor`).
 
     See Also
     --------
@@ -302,7 +315,7 @@ def predict(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Tensor, torch
         vv = (V * V).sum(1) if V.requires_grad else V.square_().sum(1)
     k0 = gps.kernel.variance(gps.theta)
     # Alg. 2.1 line 6 -> var = k** - v^T v, clamped against round-off
-    var = (k0 - vv).clamp(settings.variance_floor * k0, k0)
+    var = (k0 - vv).clamp(variance_floor(vv.dtype) * k0, k0)
     return mean, var
 
 
@@ -328,7 +341,7 @@ def predict_covariance(gps: LocalGPs, Xq: torch.Tensor | Grid) -> tuple[torch.Te
     Kss = gps.kernel(Xqb, Xqb, gps.theta)
     cov = Kss - V.transpose(-1, -2) @ V
     d = torch.diagonal(cov, dim1=-2, dim2=-1)
-    return mean, cov + torch.diag_embed(d.clamp(settings.variance_floor * k0, k0) - d)
+    return mean, cov + torch.diag_embed(d.clamp(variance_floor(d.dtype) * k0, k0) - d)
 
 
 def log_marginal_likelihood(gps: LocalGPs) -> torch.Tensor:

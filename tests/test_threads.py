@@ -200,6 +200,47 @@ def test_ordered_raises_at_the_failing_item():
     assert pool_threads() == []
 
 
+def test_beside_runs_alongside_and_is_always_joined():
+    main = threading.current_thread().name
+    started, release = threading.Event(), threading.Event()
+
+    def work(x):
+        started.set()
+        release.wait(5)
+        return x * 2, threading.current_thread().name, torch.get_num_threads()
+
+    with threads.beside(work, 21, workers=2) as result:
+        assert started.wait(5)  # it runs while the body does
+        release.set()
+        value, name, n = result()
+    assert value == 42 and name.startswith("gpmap3d-beside") and n == 1
+    with threads.beside(lambda: threading.current_thread().name, workers=1) as result:
+        assert result() == main  # one worker: a plain call, in this thread
+    done = []
+    with pytest.raises(KeyError):  # the body fails: the thread is still joined
+        with threads.beside(lambda: time.sleep(0.05) or done.append(1), workers=2):
+            raise KeyError("body")
+    assert done == [1]
+    with threads.beside(lambda: 1 / 0, workers=2) as result:
+        with pytest.raises(ZeroDivisionError):
+            result()
+    assert [t for t in threading.enumerate() if t.name.startswith("gpmap3d-beside")] == []
+
+
+def test_a_failing_observation_leaves_the_map_as_before(small_scans, monkeypatch):
+    """The ray counts run beside the local GPs; when they fail the map is unchanged."""
+    m = GPMap(RES, BS, hyperparameters=HP, seed=0)
+    m.update(*small_scans[0])
+    before = m.cells()
+    monkeypatch.setattr(m, "_observe", lambda scan: 1 / 0)
+    with config.override(threads=2), pytest.raises(ZeroDivisionError):
+        m.update(*small_scans[1])
+    after = m.cells()
+    np.testing.assert_array_equal(after.mean, before.mean)
+    np.testing.assert_array_equal(after.var, before.var)
+    assert m.last_update_.scan == 0
+
+
 # ---------------------------------------------------------------- the setting
 def test_default_thread_count_is_torchs_capped_by_the_cores(torch_threads, monkeypatch):
     monkeypatch.setattr(threads, "available_cores", lambda: 8)

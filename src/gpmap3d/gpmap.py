@@ -341,11 +341,14 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         # chunking's generator, the calibration reservoir and the rays' are put back here.
         rng, rays = self._rng.bit_generator.state, self._snapshot_rays()
         try:
-            # 6. Occupancy calibration samples (free before each hit, occupied behind)
-            #    and the rays' counts, taken first: they do not depend on the field.
-            table = self._observe(scan)
-            with threads.map_work():  # 2-5: blocks, chunks, local GPs, fusion
-                chunks, problem, n_new, update_seconds = self._fuse_scan(X, y)
+            # 2-5: blocks, chunks, local GPs, fusion; beside them (they do not depend on
+            # the field) 6: occupancy calibration samples (free before each hit,
+            # occupied behind) and the rays' counts, collected before the blocks change.
+            with (
+                threads.map_work() as workers,
+                threads.beside(self._observe, scan, workers=workers) as observed,
+            ):
+                chunks, problem, n_new, update_seconds, table = self._fuse_scan(X, y, observed)
         except BaseException:
             self._rng.bit_generator.state = rng
             self._restore_rays(rays)
@@ -371,8 +374,10 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
             logger.info("update %d needed jitter up to %.3g", self._n_updates - 1, problem.jitter)
         return self
 
-    def _fuse_scan(self, X: np.ndarray, y: np.ndarray):
-        """Steps 2-5 of :meth:`update` for training points ``X (N, 3)``, ``y (N,)``."""
+    def _fuse_scan(self, X: np.ndarray, y: np.ndarray, before_fusion=lambda: None):
+        """Steps 2-5 of :meth:`update` for training points ``X (N, 3)``, ``y (N,)``;
+        ``before_fusion()`` is called (and its result returned last) after the local GPs
+        and before the map changes, so that its errors leave the map as it was."""
         grid = self.grid
         # 2. Blocks: each point joins the extended blocks of its block's 27 neighbours.
         targets, members = _blocks.extended_members(grid.blocks_of_cells(grid.cells_of(X)))
@@ -390,10 +395,11 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
             X, y, chunks, grid, self._offsets, self.kernel, self._theta, self.fusion
         )
         increments = self._blocks.state.increments(problem, self.executor)
+        extra = before_fusion()
         # 5. BCM fusion, all or nothing: new blocks start at the prior; each chunk is one
         #    expert.
         n_new, seconds = self._blocks.apply(codes, increments, keep=1.0 - self.forgetting)
-        return chunks, problem, n_new, seconds
+        return chunks, problem, n_new, seconds, extra
 
     def update_many(self, scans: Iterable) -> list[UpdateStats]:
         """Fuse a sequence of ``(points, origin)`` scans; returns the stats of each."""

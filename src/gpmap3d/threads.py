@@ -52,7 +52,7 @@ import torch
 from .config import settings
 from .exceptions import InputError
 
-__all__ = ["available_cores", "intra_op", "map_work", "ordered", "worker_count"]
+__all__ = ["available_cores", "beside", "intra_op", "map_work", "ordered", "worker_count"]
 
 #: Worker count of the map work in progress in each thread (see :func:`map_work`).
 _active = threading.local()
@@ -180,6 +180,29 @@ def _single_threaded(fn: Callable, item: Any) -> Any:
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
     return fn(item)
+
+
+@contextlib.contextmanager
+def beside(fn: Callable[..., Any], *args: Any, workers: int) -> Iterator[Callable[[], Any]]:
+    """Run ``fn(*args)`` on a thread of its own while the body runs; yields its result getter.
+
+    For serial work that does not depend on the body (an update's ray counts beside its
+    local GPs), so that it fills the cores the batches leave idle. With one worker it
+    runs at once in the calling thread, as a plain call. The getter returns the result
+    or raises ``fn``'s exception; on leaving, the thread is always joined first (also
+    when the body raises), so nothing of ``fn`` outlives the block.
+    """
+    workers = check_threads(workers, "workers")
+    if workers == 1:
+        value = fn(*args)
+        yield lambda: value
+        return
+    pool = ThreadPoolExecutor(1, thread_name_prefix="gpmap3d-beside")
+    try:
+        future = pool.submit(_single_threaded, lambda _: fn(*args), None)
+        yield future.result
+    finally:
+        pool.shutdown(wait=True)
 
 
 def ordered(fn: Callable[[Any], Any], items: Iterable, workers: int) -> Iterator[Any]:

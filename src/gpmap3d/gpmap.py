@@ -341,14 +341,10 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         # chunking's generator, the calibration reservoir and the rays' are put back here.
         rng, rays = self._rng.bit_generator.state, self._snapshot_rays()
         try:
-            # 2-5: blocks, chunks, local GPs, fusion; beside them (they do not depend on
-            # the field) 6: occupancy calibration samples (free before each hit,
-            # occupied behind) and the rays' counts, collected before the blocks change.
-            with (
-                threads.map_work() as workers,
-                threads.beside(self._observe, scan, workers=workers) as observed,
-            ):
-                chunks, problem, n_new, update_seconds, table = self._fuse_scan(X, y, observed)
+            # 2-5: blocks, chunks, local GPs, fusion; beside them (independent of the
+            # field) 6: calibration samples (free before hits, occupied behind), ray counts.
+            with threads.map_work() as n, threads.beside(self._observe, scan, workers=n) as obs:
+                chunks, problem, n_new, update_seconds, table = self._fuse_scan(X, y, obs)
         except BaseException:
             self._rng.bit_generator.state = rng
             self._restore_rays(rays)
@@ -375,9 +371,8 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         return self
 
     def _fuse_scan(self, X: np.ndarray, y: np.ndarray, before_fusion=lambda: None):
-        """Steps 2-5 of :meth:`update` for training points ``X (N, 3)``, ``y (N,)``;
-        ``before_fusion()`` is called (and its result returned last) after the local GPs
-        and before the map changes, so that its errors leave the map as it was."""
+        """Steps 2-5 of :meth:`update` for ``X (N, 3)``, ``y (N,)``; ``before_fusion()``
+        runs (its result returned last) before the map changes, so its errors undo all."""
         grid = self.grid
         # 2. Blocks: each point joins the extended blocks of its block's 27 neighbours.
         targets, members = _blocks.extended_members(grid.blocks_of_cells(grid.cells_of(X)))

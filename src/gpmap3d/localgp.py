@@ -405,8 +405,9 @@ def whitened_information(
     B, n, Q = Ks.shape
     # One triangular solve with all B·n right-hand sides: a batched solve would broadcast
     # L0 by copying it once per GP, and runs about 3x slower.
+    # rhs is a fresh row-major copy: solved right-sided in its own memory (lower_solve)
     rhs = Ks.permute(2, 0, 1).reshape(Q, B * n)
-    U_T = torch.linalg.solve_triangular(L0, rhs, upper=False).reshape(Q, B, n).permute(1, 0, 2)
+    U_T = lower_solve(L0, rhs, overwrite=True).reshape(Q, B, n).permute(1, 0, 2)
     S = gps.Kn - U_T.transpose(-1, -2) @ U_T  # (B, n, n)
     S = 0.5 * (S + S.transpose(-1, -2))
     Ls, jitter = cholesky_jitter(S, what="conditional training covariance")

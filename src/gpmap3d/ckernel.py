@@ -190,9 +190,10 @@ def cholesky(a: torch.Tensor, *, threads: int | None = None) -> tuple[torch.Tens
     """Cholesky factors of a batch of small SPD matrices, as ``torch.linalg.cholesky_ex``.
 
     Why: LAPACK's ``potrf`` (MKL in torch 2.13 CPU) reaches 5 GFLOP/s on a batch of
-    100 × 100 matrices, the size of the map's local GPs; a plain dot-product Cholesky on
-    the same batch is about 3× faster. For n of a few hundred and more torch is the
-    better choice (:func:`gpmap3d.localgp.cholesky_jitter` picks).
+    100 × 100 matrices, the size of the map's local GPs; this right-looking Cholesky
+    along contiguous rows is about 2× faster on the same batch. For n of a few hundred
+    and more LAPACK's blocked one is faster (:func:`gpmap3d.localgp.cholesky_jitter`
+    picks).
 
     Parameters
     ----------

@@ -411,7 +411,7 @@ def _compiled_enabled() -> bool:
     return settings.compiled_kernel and ckernel.available()
 
 
-def _compiled_m32s(xa, xb, theta) -> torch.Tensor:
+def _compiled_matern32_sparse(xa, xb, theta) -> torch.Tensor:
     """``matern32*sparse`` by :mod:`gpmap3d.ckernel`, in the layouts its C code reads."""
     params = {k: float(theta[k]) for k in ("sigma_f", "ell_m", "ell_s")}
     if isinstance(xb, Grid):
@@ -429,7 +429,7 @@ def _compiled_m32s(xa, xb, theta) -> torch.Tensor:
 #: Fused implementations by kernel :func:`structure`; :func:`fused_covariance` picks one.
 FUSED: dict[tuple[type[Kernel], ...], Fused] = {
     structure(Matern32() * Sparse()): Fused(
-        ckernel.DTYPES, "cpu", _compiled_enabled, _compiled_m32s
+        ckernel.DTYPES, "cpu", _compiled_enabled, _compiled_matern32_sparse
     ),
 }
 

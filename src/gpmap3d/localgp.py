@@ -21,7 +21,7 @@ import torch
 from . import ckernel
 from .config import settings
 from .exceptions import NumericalError
-from .kernels import Grid, Kernel, has_fused
+from .kernels import Grid, Kernel, covariance_backend, has_fused
 
 __all__ = [
     "LocalGPs",
@@ -40,19 +40,17 @@ __all__ = [
 
 
 #: Largest matrix order for which the compiled Cholesky is used: above it LAPACK's
-#: blocked ``potrf`` is faster (2x slower at n = 300 in the tests' timing, 2x faster at 100).
+#: blocked ``potrf`` is faster (microbenchmark, 9 matrices, one thread: the compiled one
+#: 2x faster at n = 100, 2x slower at n = 300).
 COMPILED_CHOLESKY_MAX_N = 128
 
 
 def _compiled_for(dtype: torch.dtype, device: torch.device | str) -> bool:
     """Whether :mod:`gpmap3d.ckernel`'s linear algebra is built, switched on
     (``settings.compiled_kernel``) and computes in ``dtype`` on ``device``."""
-    return (
-        settings.compiled_kernel
-        and torch.device(device).type == "cpu"
-        and dtype in ckernel.DTYPES
-        and ckernel.available()
-    )
+    # the compiled covariance's switch and availability (one mechanism for both)
+    on = covariance_backend() == "compiled"
+    return on and torch.device(device).type == "cpu" and dtype in ckernel.DTYPES
 
 
 def _compiled(*tensors: torch.Tensor) -> bool:
@@ -405,7 +403,8 @@ def whitened_information(
     B, n, Q = Ks.shape
     # One triangular solve with all B·n right-hand sides: a batched solve would broadcast
     # L0 by copying it once per GP, and runs about 3x slower.
-    # rhs is a fresh row-major copy: solved right-sided in its own memory (lower_solve)
+    # rhs (a copy of K*, or a view of it; neither is used again) is row-major, so it is
+    # solved right-sided in its own memory (lower_solve)
     rhs = Ks.permute(2, 0, 1).reshape(Q, B * n)
     U_T = lower_solve(L0, rhs, overwrite=True).reshape(Q, B, n).permute(1, 0, 2)
     S = gps.Kn - U_T.transpose(-1, -2) @ U_T  # (B, n, n)

@@ -146,3 +146,28 @@ def test_new_blocks_of_a_broken_update_are_gone(small_scans, monkeypatch):
     far = m.block_keys.max(0) * BS + 10 * BS  # a block no scan has touched
     mean, var = m.predict(far[None])
     assert mean[0] == 0.0 and var[0] == m.prior_variance
+
+
+@pytest.mark.parametrize("update", ["cell", "block"])
+def test_undo_copies_hold_only_the_blocks_they_save(update, small_scans, monkeypatch):
+    """The undo log copies each old block once, into pages of its own size: a batch
+    touching a few blocks must not hold whole pages (256 or 8 blocks) of state."""
+    with config.override(**SMALL_BATCHES):
+        m = new_map(update)
+        m.update(*small_scans[0])
+        state = m._blocks.state
+        one_block = state.take(np.array([0]), page=1).nbytes
+        copies = []
+        real = type(state).take
+
+        def take(self, rows, page=None):
+            out = real(self, rows, page)
+            copies.append((len(rows), out.nbytes))
+            return out
+
+        monkeypatch.setattr(type(state), "take", take)
+        m.update(*small_scans[1])
+    assert copies  # the second scan touched blocks of the first
+    page = state.page if update == "cell" else state.lam_w.page
+    assert any(n < page for n, _ in copies)  # copies smaller than a page of the state
+    assert all(nbytes == n * one_block for n, nbytes in copies)

@@ -71,6 +71,7 @@ class CellState(InformationState):
 
     def __init__(self, n_cells: int, prior_var: float, *, dtype, device, page: int = 256):
         self.n_cells = n_cells
+        self.page = int(page)
         self.prior_var = float(prior_var)
         self.xi = PagedRows((n_cells,), page, 0.0, dtype=dtype, device=device)
         self.lam = PagedRows((n_cells,), page, 1.0 / self.prior_var, dtype=dtype, device=device)
@@ -95,8 +96,14 @@ class CellState(InformationState):
         """Memory of the state, bytes: ξ and λ, 8 bytes per cell in float32, 16 in float64."""
         return self.xi.nbytes + self.lam.nbytes
 
-    def take(self, rows: np.ndarray) -> CellState:
-        t = CellState(self.n_cells, self.prior_var, dtype=self.xi.dtype, device=self.xi.device)
+    def take(self, rows: np.ndarray, page: int | None = None) -> CellState:
+        t = CellState(
+            self.n_cells,
+            self.prior_var,
+            dtype=self.xi.dtype,
+            device=self.xi.device,
+            page=page or self.page,
+        )
         t.extend(len(rows))
         new = np.arange(len(rows))
         t.xi.set(new, self.xi.gather(rows))
@@ -182,18 +189,27 @@ class BlockState(InformationState):
 
     kind = "block"
 
-    def __init__(self, kernel, theta, offsets: torch.Tensor, prior_var: float, *, page: int = 8):
+    def __init__(
+        self,
+        kernel,
+        theta,
+        offsets: torch.Tensor,
+        prior_var: float,
+        *,
+        page: int = 8,
+        row_page: int = 256,
+    ):
         n = offsets.shape[0]
         dtype, device = offsets.dtype, offsets.device
         self.n_cells = n
         self.prior_var = float(prior_var)
         self._prior = (kernel, theta, offsets)
         self._L0: torch.Tensor | None = None
-        self.xi_w = PagedRows((n,), 256, 0.0, dtype=dtype, device=device)
+        self.xi_w = PagedRows((n,), row_page, 0.0, dtype=dtype, device=device)
         self.lam_w = LowerTiles(n, 4, page, dtype=dtype, device=device)
         # Mean and variance of the blocks whose posterior is up to date.
-        self.mean = PagedRows((n,), 256, 0.0, dtype=dtype, device=device)
-        self.var = PagedRows((n,), 256, self.prior_var, dtype=dtype, device=device)
+        self.mean = PagedRows((n,), row_page, 0.0, dtype=dtype, device=device)
+        self.var = PagedRows((n,), row_page, self.prior_var, dtype=dtype, device=device)
         self._stale = np.zeros(0, dtype=bool)
         self.jitter = 0.0  # largest jitter used to factorise a Λ̃ so far
 
@@ -267,9 +283,14 @@ class BlockState(InformationState):
             self.xi_w.row(r).add_(xi_w[sel].sum(0))
         self._stale[uniq] = True
 
-    def take(self, rows: np.ndarray) -> BlockState:
+    def take(self, rows: np.ndarray, page: int | None = None) -> BlockState:
         rows = np.asarray(rows, dtype=np.int64)
-        t = BlockState(*self._prior, self.prior_var, page=self.lam_w.page)
+        t = BlockState(
+            *self._prior,
+            self.prior_var,
+            page=page or self.lam_w.page,
+            row_page=page or self.xi_w.page,
+        )
         t._L0 = self._L0
         t.extend(len(rows))
         for i, r in enumerate(rows):  # one m³×m³ matrix at a time: bounded memory

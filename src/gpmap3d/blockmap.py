@@ -92,7 +92,9 @@ class BlockMap:
             old = np.unique(rows[rows < n0])
             old = old[~saved[old]]
             if len(old):
-                undo.append((old, self.state.take(old)))
+                # Pages sized to the copy: a few rows touched per batch would otherwise
+                # each hold whole pages (2.4 GB more peak memory on the bunny's block map).
+                undo.append((old, self.state.take(old, page=len(old))))
                 saved[old] = True
 
         try:

@@ -340,6 +340,8 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         # All or nothing: on any exception the blocks roll back (BlockMap.apply), and the
         # chunking's generator, the calibration reservoir and the rays' are put back here.
         rng, rays = self._rng.bit_generator.state, self._snapshot_rays()
+        if self.evidence is not None:  # refused here, before the blocks, on any thread count
+            self.evidence.check(scan.points, scan.origins)
         try:
             # 2-5: blocks, chunks, local GPs, fusion; beside them (independent of the
             # field) 6: calibration samples (free before hits, occupied behind), ray counts.

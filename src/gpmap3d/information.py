@@ -69,8 +69,10 @@ class InformationState(abc.ABC):
         """Append ``n`` blocks at the prior."""
 
     @abc.abstractmethod
-    def take(self, rows: np.ndarray) -> InformationState:
-        """A new state holding blocks ``rows`` of this one, in that order."""
+    def take(self, rows: np.ndarray, page: int | None = None) -> InformationState:
+        """A new state holding blocks ``rows`` of this one, in that order, in pages of
+        ``page`` blocks (default: this state's; ``len(rows)`` for a copy that will not
+        grow, such as an undo copy, holds no unused rows)."""
 
     @abc.abstractmethod
     def increments(self, problem: engine.ScanProblem, executor=None) -> Iterable[Increments]:

@@ -123,27 +123,7 @@ class RayEvidence:
             A point beyond the lattice's range, or counts that would exceed the memory
             limit (:func:`gpmap3d.memory.check`; rays kilometres long, say).
         """
-        points = np.asarray(points, np.float64) / self.edge  # lattice units from here on
-        origins = np.asarray(origins, np.float64) / self.edge
-        ray = points - origins
-        length = np.linalg.norm(ray, axis=1)
-        unit = ray / np.maximum(length, 1e-300)[:, None]
-        n = np.maximum(np.floor(length - self.margin / self.edge), 0).astype(np.int64)
-        # A segment lies in the box of its ends, so they bound every sample's index; one
-        # cell of padding absorbs float32 rounding at the box's faces.
-        lo, hi = self._index_range(np.floor(np.concatenate([points, origins])))
-        lo, shape = lo - 1, hi - lo + 3
-        box = float(np.prod(shape.astype(np.float64)))
-        dense = box <= _DENSE_MAX
-        samples = float(n.sum())
-        # Dense: two count arrays over the box; sparse: a code and counts per sample at
-        # worst. Plus one chunk's temporaries.
-        need = (16 * box if dense else 40 * samples) + 64 * min(samples, _CHUNK)
-        memory.check(
-            need,
-            f"the ray evidence of a scan of {len(n)} rays ({samples:.3g} samples of {self.edge} m)",
-            "split the scan, drop its farthest hits, or use GPMap(..., ray_evidence=False)",
-        )
+        points, origins, unit, n, lo, shape, box, dense = self._plan(points, origins)
         hits = self._flat(list((np.floor(points).astype(np.int64) - lo).T), lo, shape, dense)
         # Box-relative coordinates are small and positive: float32 places a sample in its
         # cell up to ~1e-5 of a cell (truncation is floor here), at half the cost.
@@ -190,6 +170,39 @@ class RayEvidence:
         value = np.zeros((len(codes), 2))
         np.add.at(value, (inverse, np.repeat([0, 1], [len(miss), len(hits)])), 1.0)
         return EvidenceTable(codes, value)
+
+    def check(self, points: np.ndarray, origins: np.ndarray) -> None:
+        """Raise the InputError :meth:`scan_table` would raise for this scan (range or
+        memory), without counting: an update calls it before it starts counting beside its
+        local GPs (:func:`gpmap3d.threads.beside`), so that a refusal of the rays comes
+        first, whatever the threads do."""
+        self._plan(points, origins)
+
+    def _plan(self, points: np.ndarray, origins: np.ndarray):
+        """A scan in lattice units (hits, origins, unit rays, samples per ray) with its
+        box (corner ``lo``, ``shape``, cells) and layout, checked for range and memory."""
+        points = np.asarray(points, np.float64) / self.edge  # lattice units from here on
+        origins = np.asarray(origins, np.float64) / self.edge
+        ray = points - origins
+        length = np.linalg.norm(ray, axis=1)
+        unit = ray / np.maximum(length, 1e-300)[:, None]
+        n = np.maximum(np.floor(length - self.margin / self.edge), 0).astype(np.int64)
+        # A segment lies in the box of its ends, so they bound every sample's index; one
+        # cell of padding absorbs float32 rounding at the box's faces.
+        lo, hi = self._index_range(np.floor(np.concatenate([points, origins])))
+        lo, shape = lo - 1, hi - lo + 3
+        box = float(np.prod(shape.astype(np.float64)))
+        dense = box <= _DENSE_MAX
+        samples = float(n.sum())
+        # Dense: two count arrays over the box; sparse: a code and counts per sample at
+        # worst. Plus one chunk's temporaries.
+        need = (16 * box if dense else 40 * samples) + 64 * min(samples, _CHUNK)
+        memory.check(
+            need,
+            f"the ray evidence of a scan of {len(n)} rays ({samples:.3g} samples of {self.edge} m)",
+            "split the scan, drop its farthest hits, or use GPMap(..., ray_evidence=False)",
+        )
+        return points, origins, unit, n, lo, shape, box, dense
 
     def _index_range(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = idx.min(axis=0).astype(np.int64), idx.max(axis=0).astype(np.int64)

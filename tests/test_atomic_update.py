@@ -171,3 +171,27 @@ def test_undo_copies_hold_only_the_blocks_they_save(update, small_scans, monkeyp
     page = state.page if update == "cell" else state.lam_w.page
     assert any(n < page for n, _ in copies)  # copies smaller than a page of the state
     assert all(nbytes == n * one_block for n, nbytes in copies)
+
+
+def test_a_large_undo_log_is_given_back_to_the_os(small_scans, monkeypatch):
+    """After an update whose undo copies exceed ``RELEASE_AFTER``, the freed heap pages go
+    back to the OS (glibc's malloc_trim), on success and on failure alike."""
+    import platform
+
+    from gpmap3d import blockmap, memory
+
+    calls = []
+    monkeypatch.setattr(memory, "release_freed", lambda: calls.append(1) or True)
+    monkeypatch.setattr(blockmap, "RELEASE_AFTER", 0)
+    m = new_map("block")
+    m.update(*small_scans[0])
+    assert calls == []  # the first scan's blocks are all new: no undo copies
+    m.update(*small_scans[1])
+    assert calls == [1]
+    monkeypatch.setattr(BlockState, "add", FailAfter(BlockState.add, 1, MemoryError()))
+    with pytest.raises(MemoryError):
+        m.update(*small_scans[2])
+    assert len(calls) == 2
+    monkeypatch.undo()
+    # The real call: found and run on glibc, reported absent elsewhere (musl, macOS).
+    assert memory.release_freed() is (platform.libc_ver()[0] == "glibc")

@@ -16,12 +16,17 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 import numpy as np
 
 from . import blocks as _blocks
+from . import memory
 from .bcm import Increments, InformationState
 from .blocks import BlockGrid, BlockIndex
 from .exceptions import InputError
 from .types import CellTable
 
 __all__ = ["BlockMap"]
+
+#: Undo logs larger than this (bytes) are handed back to the OS when freed
+#: (:func:`gpmap3d.memory.release_freed`).
+RELEASE_AFTER = 64 * 2**20
 
 
 class BlockMap:
@@ -105,6 +110,10 @@ class BlockMap:
             self.state.truncate(n0)
             self.index.restore(index0)
             raise
+        finally:
+            if sum(copy.nbytes for _, copy in undo) > RELEASE_AFTER:
+                undo.clear()
+                memory.release_freed()
 
     def apply(
         self, codes: np.ndarray, increments: Iterable[Increments], keep: float = 1.0

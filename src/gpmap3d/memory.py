@@ -15,6 +15,8 @@ per-map tables, at construction), :func:`block_bytes` (one block of state),
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import os
 
 import torch
@@ -31,6 +33,7 @@ __all__ = [
     "limit",
     "map_fixed_bytes",
     "mesh_bytes",
+    "release_freed",
     "update_bytes",
 ]
 
@@ -158,3 +161,26 @@ def check_map(m, n_blocks: int = 0, n_new: int = 0) -> None:
         what = f"GPMap(resolution={m.resolution:g}, block_size={m.block_size:g})"
         hint = f"{q} cells per block is too many: use a larger resolution or smaller blocks"
     check(need, what, hint, m.device)
+
+
+@functools.lru_cache(maxsize=1)
+def _malloc_trim():
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+def release_freed() -> bool:
+    """Give the C heap's free pages back to the OS (glibc's ``malloc_trim``); returns
+    False where the C library has none.
+
+    Freed blocks below glibc's mmap threshold stay in the process: after a block update
+    of the bunny, whose undo copies and batches were freed, 1.1 GB of them (RSS 4.5 GB
+    for 3.4 GB of state; 3.8 GB after this call, which took 20 ms).
+    """
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True

@@ -122,7 +122,10 @@ def test_poisson_peer_meshes_the_same_points(reduced):
     x = np.asarray(mesh.sample_points_uniformly(cfg.mesh_samples).points)
     d = np.sqrt(igl.point_mesh_squared_distance(x, data.vertices, data.faces)[0])
     assert s["accuracy_median"] == pytest.approx(np.median(d), rel=0.05)
-    assert s["accuracy"] == pytest.approx(d.mean(), rel=0.05)
+    # The mean of a heavy tail (Poisson's closing sheets): two independent samples of the
+    # same surface agree within their standard errors (Open3D's sampler is unseeded).
+    se = d.std() / np.sqrt(len(d))
+    assert abs(s["accuracy"] - d.mean()) < 6 * se + 0.02 * d.mean()
     trimmed = r["final"]["surface"]["poisson_trimmed"]  # the same surface, fewer vertices
     assert 0.9 * s["faces"] < trimmed["faces"] < s["faces"]
 

@@ -235,3 +235,42 @@ def test_visibility_normals_on_a_thin_wall():
 
     new, old = wrong(estimate_normals(u)), wrong(estimate_normals(u, n_views=26, gamma=1.0))
     assert new < 0.08 and new < 0.7 * old
+
+
+def test_depth_test_hides_a_sheet_behind_another():
+    """Two parallel 10 × 10 cm sheets 5 mm apart seen from 1 m in front: the depth test
+    passes the front sheet and hides the back one (which hidden-point removal alone can
+    let through), and a tolerance above the gap passes both."""
+    from gpmap3d.gpis.normals import depth_visible
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.05, 0.05, (2000, 2))
+    front = np.column_stack([xy[:1000], np.zeros(1000)])
+    back = np.column_stack([xy[1000:], np.full(1000, -0.005)])
+    pts = np.vstack([front, back])
+    eye = np.array([0.0, 0.0, 1.0])
+    seen = depth_visible(pts, eye, pixel=0.006, tolerance=0.001)
+    assert seen[:1000].all()
+    assert seen[1000:].mean() < 0.02  # only at the sheets' borders, where no front point is
+    assert depth_visible(pts, eye, pixel=0.006, tolerance=0.01).all()
+    with pytest.raises(ValueError, match="in front of the eye"):
+        depth_visible(pts, np.zeros(3), pixel=0.006, tolerance=0.001)
+
+
+def test_depth_test_orients_more_of_a_thin_wall():
+    """The thin-walled tube of the test above: the depth test leaves fewer normals facing
+    away from the true ones than hidden-point removal alone."""
+    from gpmap3d.gpis.normals import estimate_normals
+    from gpmap3d.gpis.preprocess import Normalisation
+
+    mesh = tube(0.045, 0.05, 0.06)
+    pts, face = trimesh.sample.sample_surface(mesh, 3000, seed=0)
+    pts = pts + 0.0005 * np.random.default_rng(2).normal(size=pts.shape)
+    u = Normalisation.of(pts).forward(pts)
+    true = mesh.face_normals[face]
+
+    def wrong(n):
+        return float(np.mean(np.einsum("ij,ij->i", n, true) < 0))
+
+    with_depth, without = wrong(estimate_normals(u)), wrong(estimate_normals(u, depth_test=False))
+    assert with_depth < without

@@ -10,11 +10,13 @@ normals pointed inwards, which made their GPIS closed blobs.
 So the orientation comes first from **visibility**: a point seen from a viewpoint outside
 the object has its outward normal facing that viewpoint. Visibility from each of
 ``n_views`` viewpoints on a sphere around the cloud is the hidden-point-removal operator
-of Katz, Tal & Basri (2007) (a spherical flip and one convex hull). Each point takes the
-majority of its views' votes; points no view saw (deep in a cavity) or with a tied vote
-take the orientation of their already oriented neighbours, and what is still undecided
-follows the spanning tree (Hoppe), whose weight also penalises edges that leave the
-tangent planes (the edges across a wall).
+of Katz, Tal & Basri (2007) (a spherical flip and one convex hull). Hidden-point removal
+also passes points just behind a thin wall, so a view's vote also needs a depth test (a
+z-buffer of the cloud seen from the viewpoint). Each point takes the majority of its
+views' votes; points no view saw (deep in a cavity) or with a tied vote take the
+orientation of their already oriented neighbours, and what is still undecided follows the
+spanning tree (Hoppe), whose weight also penalises edges that leave the tangent planes
+(the edges across a wall).
 """
 
 from __future__ import annotations
@@ -26,8 +28,11 @@ import numpy as np
 from .. import threads
 
 __all__ = [
+    "NORMAL_DEPTH_PIXEL",
+    "NORMAL_DEPTH_TOLERANCE",
     "NORMAL_GAMMA",
     "NORMAL_VIEWS",
+    "depth_visible",
     "estimate_noise",
     "estimate_normals",
     "fibonacci_directions",
@@ -41,6 +46,19 @@ __all__ = [
 #: soup can 6.0% / 4.2%, milk carton 5.2% / 3.3%; γ = 3 broke (29-41%), γ = 0.5 too.
 NORMAL_VIEWS = 62
 NORMAL_GAMMA = 2.0
+
+#: The depth test of each view (:func:`depth_visible`): pixels of this many median point
+#: spacings, and points more than this many noise standard deviations behind their
+#: pixels' nearest point hidden. Chosen on the same six tuning objects, normals facing
+#: away from the true face normal without / with it: red bowl 6.3 / 4.6%, ramekin 9.5 /
+#: 7.2%, soup can 4.2 / 3.8%, milk carton 3.3 / 3.3%, butter box 0.1 / 0.1%, ketchup 0.0 /
+#: 0.0%. In a prototype, pixels of 1.0-1.5 spacings and tolerances of 1.5-3 σ gave
+#: 4.6-5.7% on the bowl and 6.5-7.7% on the ramekin; 3 spacings, 13.9 and 11.3%.
+NORMAL_DEPTH_PIXEL = 1.2
+NORMAL_DEPTH_TOLERANCE = 2.0
+
+#: The depth test's pixel grid has at most this many pixels along each side.
+_DEPTH_MAX_PIXELS = 2048
 
 
 def fibonacci_directions(n: int) -> np.ndarray:
@@ -73,6 +91,41 @@ def visible_points(points: np.ndarray, eye: np.ndarray, gamma: float = 1.0) -> n
     return seen
 
 
+def depth_visible(
+    points: np.ndarray, eye: np.ndarray, pixel: float, tolerance: float
+) -> np.ndarray:
+    """Mask (N,) of the points that no other point hides from ``eye``: a z-buffer.
+
+    The points are projected through ``eye`` (perspective, the axis towards their
+    centroid) onto square pixels of side ``pixel`` at their median depth (input units);
+    a point is visible when its depth is at most ``tolerance`` behind the nearest point
+    in its pixel and the eight around it. Written with numpy: the per-pixel minimum is
+    ``np.minimum.at`` over at most 2,048² pixels.
+    """
+    rel = np.asarray(points, dtype=np.float64) - eye
+    axis = rel.mean(axis=0)
+    axis /= np.linalg.norm(axis)
+    a = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(axis, a)
+    depth = rel @ axis
+    if not (depth > 0).all():
+        raise ValueError("depth_visible needs every point in front of the eye")
+    uv = np.stack([rel @ a, rel @ b], axis=1) / depth[:, None]
+    lo, span = uv.min(axis=0), np.ptp(uv, axis=0).max()
+    step = max(pixel / float(np.median(depth)), span / _DEPTH_MAX_PIXELS, 1e-300)
+    ij = np.floor((uv - lo) / step).astype(np.int64) + 1  # one pixel of padding around
+    shape = tuple(ij.max(axis=0) + 2)
+    near = np.full(shape, np.inf)
+    np.minimum.at(near, (ij[:, 0], ij[:, 1]), depth)
+    front = near.copy()
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            shifted = near[1 + di : shape[0] - 1 + di, 1 + dj : shape[1] - 1 + dj]
+            np.minimum(front[1:-1, 1:-1], shifted, out=front[1:-1, 1:-1])
+    return depth <= front[ij[:, 0], ij[:, 1]] + tolerance
+
+
 def _pca_normals(pts: np.ndarray, nbr: np.ndarray) -> np.ndarray:
     local = pts[nbr] - pts[nbr].mean(axis=1, keepdims=True)  # (N, k+1, 3)
     _, _, vt = np.linalg.svd(local, full_matrices=False)
@@ -80,9 +133,16 @@ def _pca_normals(pts: np.ndarray, nbr: np.ndarray) -> np.ndarray:
 
 
 def _visibility_votes(
-    pts: np.ndarray, normals: np.ndarray, n_views: int, gamma: float = 1.0
+    pts: np.ndarray,
+    normals: np.ndarray,
+    n_views: int,
+    gamma: float = 1.0,
+    depth_test: tuple[float, float] | None = None,
 ) -> np.ndarray:
-    """Votes (N,): views that see a point from the side of its normal, minus the others."""
+    """Votes (N,): views that see a point from the side of its normal, minus the others.
+
+    ``depth_test`` ``(pixel, tolerance)``: a point counts as seen only where
+    :func:`depth_visible` agrees with hidden-point removal (None: removal alone)."""
     centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
     radius = float(np.linalg.norm(pts - centre, axis=1).max())
     eyes = centre + 3.0 * radius * fibonacci_directions(n_views)
@@ -91,7 +151,10 @@ def _visibility_votes(
     # Qhull releases the GIL: the views' hulls run on the map's worker threads (1.5x on
     # two). The votes are sums of ±1, exact in any order.
     def hull(eye: np.ndarray) -> np.ndarray:
-        return visible_points(pts, eye, gamma)
+        seen = visible_points(pts, eye, gamma)
+        if depth_test is not None:
+            seen &= depth_visible(pts, eye, *depth_test)
+        return seen
 
     with contextlib.closing(threads.ordered(hull, eyes, threads.worker_count())) as hulls:
         for eye, seen in zip(eyes, hulls, strict=True):
@@ -140,13 +203,23 @@ def _tree_orientation(pts, normals, nbr, fixed) -> np.ndarray:
 
 
 def estimate_normals(
-    points: np.ndarray, k: int = 16, *, n_views: int = NORMAL_VIEWS, gamma: float = NORMAL_GAMMA
+    points: np.ndarray,
+    k: int = 16,
+    *,
+    n_views: int = NORMAL_VIEWS,
+    gamma: float = NORMAL_GAMMA,
+    noise: float | None = None,
+    depth_test: bool = True,
 ) -> np.ndarray:
     """Unit normals (N, 3) of a cloud, oriented outwards.
 
     Each normal is the smallest principal direction of the point's ``k`` nearest
     neighbours. Orientation: by visibility from ``n_views`` viewpoints (0: none), then
     from oriented neighbours, then along a minimum spanning tree (see the module notes).
+    Visibility is hidden-point removal and (``depth_test``) a depth test with pixels of
+    :data:`NORMAL_DEPTH_PIXEL` median spacings and a tolerance of
+    :data:`NORMAL_DEPTH_TOLERANCE` × ``noise`` (the points' noise standard deviation;
+    None: :func:`estimate_noise`).
     Written here because no library of our runtime stack provides it (Open3D does, but
     is a benchmark dependency only).
     """
@@ -154,10 +227,15 @@ def estimate_normals(
 
     pts = np.asarray(points, dtype=np.float64)
     k = min(k, len(pts) - 1)
-    _, nbr = cKDTree(pts).query(pts, k=k + 1)
+    dist, nbr = cKDTree(pts).query(pts, k=k + 1)
     normals = _pca_normals(pts, nbr)
     if n_views > 0:
-        votes = _visibility_votes(pts, normals, n_views, gamma)
+        test = None
+        if depth_test:
+            sigma = estimate_noise(pts, k) if noise is None else float(noise)
+            spacing = float(np.median(dist[:, 1]))
+            test = (NORMAL_DEPTH_PIXEL * spacing, NORMAL_DEPTH_TOLERANCE * sigma)
+        votes = _visibility_votes(pts, normals, n_views, gamma, test)
         sign = np.where(np.abs(votes) >= 2, np.sign(votes), 0.0)
     else:
         sign = np.zeros(len(pts))

@@ -303,9 +303,9 @@ def training_set(
     norm = Normalisation.of(obj.points)
     u = norm.forward(obj.points)
     estimated = "normals" in modes and obj.normals is None
-    nrm = estimate_normals(u) if estimated else obj.normals
-    inner = None if obj.interior is None else norm.forward(obj.interior)
     noise = estimate_noise(u)
+    nrm = estimate_normals(u, noise=noise) if estimated else obj.normals
+    inner = None if obj.interior is None else norm.forward(obj.interior)
     Xt, yt, src = topology_points(
         u,
         nrm,

@@ -218,9 +218,10 @@ def test_real_can_has_no_sheets():
 
 
 def test_visibility_normals_on_a_thin_wall():
-    """A 5 mm wall (6 cm tall tube), 0.5 mm noise: with the defaults (62 views, γ = 2)
-    fewer than 8% of the estimated normals face away from the true ones; the previous
-    setting (26 views, γ = 1) got 11%."""
+    """A 5 mm wall (6 cm tall tube), 0.5 mm noise: with the defaults (62 views, γ = 2,
+    depth test) fewer than 8% of the estimated normals face away from the true ones; the
+    setting of 26 views and γ = 1 got 11%, and hidden-point removal without the depth test
+    more than the defaults."""
     from gpmap3d.gpis.normals import estimate_normals
     from gpmap3d.gpis.preprocess import Normalisation
 
@@ -235,6 +236,7 @@ def test_visibility_normals_on_a_thin_wall():
 
     new, old = wrong(estimate_normals(u)), wrong(estimate_normals(u, n_views=26, gamma=1.0))
     assert new < 0.08 and new < 0.7 * old
+    assert new < wrong(estimate_normals(u, depth_test=False))
 
 
 def test_depth_test_hides_a_sheet_behind_another():
@@ -255,22 +257,3 @@ def test_depth_test_hides_a_sheet_behind_another():
     assert depth_visible(pts, eye, pixel=0.006, tolerance=0.01).all()
     with pytest.raises(ValueError, match="in front of the eye"):
         depth_visible(pts, np.zeros(3), pixel=0.006, tolerance=0.001)
-
-
-def test_depth_test_orients_more_of_a_thin_wall():
-    """The thin-walled tube of the test above: the depth test leaves fewer normals facing
-    away from the true ones than hidden-point removal alone."""
-    from gpmap3d.gpis.normals import estimate_normals
-    from gpmap3d.gpis.preprocess import Normalisation
-
-    mesh = tube(0.045, 0.05, 0.06)
-    pts, face = trimesh.sample.sample_surface(mesh, 3000, seed=0)
-    pts = pts + 0.0005 * np.random.default_rng(2).normal(size=pts.shape)
-    u = Normalisation.of(pts).forward(pts)
-    true = mesh.face_normals[face]
-
-    def wrong(n):
-        return float(np.mean(np.einsum("ij,ij->i", n, true) < 0))
-
-    with_depth, without = wrong(estimate_normals(u)), wrong(estimate_normals(u, depth_test=False))
-    assert with_depth < without

@@ -168,7 +168,7 @@ def test_undo_copies_hold_only_the_blocks_they_save(update, small_scans, monkeyp
         monkeypatch.setattr(type(state), "take", take)
         m.update(*small_scans[1])
     assert copies  # the second scan touched blocks of the first
-    page = state.page if update == "cell" else state.lam_w.page
+    page = state.xi.page if update == "cell" else state.lam_w.page
     assert any(n < page for n, _ in copies)  # copies smaller than a page of the state
     assert all(nbytes == n * one_block for n, nbytes in copies)
 

@@ -232,7 +232,7 @@ def test_a_failing_observation_leaves_the_map_as_before(small_scans, monkeypatch
     m = GPMap(RES, BS, hyperparameters=HP, seed=0)
     m.update(*small_scans[0])
     before = m.cells()
-    monkeypatch.setattr(m, "_observe", lambda scan: 1 / 0)
+    monkeypatch.setattr(m, "_observe", lambda scan, plan=None: 1 / 0)
     with config.override(threads=2), pytest.raises(ZeroDivisionError):
         m.update(*small_scans[1])
     after = m.cells()

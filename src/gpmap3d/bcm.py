@@ -71,7 +71,6 @@ class CellState(InformationState):
 
     def __init__(self, n_cells: int, prior_var: float, *, dtype, device, page: int = 256):
         self.n_cells = n_cells
-        self.page = int(page)
         self.prior_var = float(prior_var)
         self.xi = PagedRows((n_cells,), page, 0.0, dtype=dtype, device=device)
         self.lam = PagedRows((n_cells,), page, 1.0 / self.prior_var, dtype=dtype, device=device)
@@ -102,7 +101,7 @@ class CellState(InformationState):
             self.prior_var,
             dtype=self.xi.dtype,
             device=self.xi.device,
-            page=page or self.page,
+            page=page or self.xi.page,
         )
         t.extend(len(rows))
         new = np.arange(len(rows))

@@ -340,12 +340,11 @@ class GPMap(MapOccupancy, MapFiles, Queries, ViewerMixin, ViewPlanning):
         # All or nothing: on any exception the blocks roll back (BlockMap.apply), and the
         # chunking's generator, the calibration reservoir and the rays' are put back here.
         rng, rays = self._rng.bit_generator.state, self._snapshot_rays()
-        if self.evidence is not None:  # refused here, before the blocks, on any thread count
-            self.evidence.check(scan.points, scan.origins)
+        observe = self._observer(scan)  # refuses rays first, on any thread count
         try:
             # 2-5: blocks, chunks, local GPs, fusion; beside them (independent of the
             # field) 6: calibration samples (free before hits, occupied behind), ray counts.
-            with threads.map_work() as n, threads.beside(self._observe, scan, workers=n) as obs:
+            with threads.map_work() as n, threads.beside(observe, workers=n) as obs:
                 chunks, problem, n_new, update_seconds, table = self._fuse_scan(X, y, obs)
         except BaseException:
             self._rng.bit_generator.state = rng

@@ -10,6 +10,8 @@ calibrated from the scans by default.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from ._validation import check_finite, check_positive
@@ -87,12 +89,20 @@ class MapOccupancy:
         return settings.unknown_variance_ratio * self.prior_variance
 
     # ------------------------------------------------------------------ the scans' rays
-    def _observe(self, scan) -> EvidenceTable | None:
+    def _observer(self, scan) -> Callable[[], EvidenceTable | None]:
+        """Check the scan's rays now (range and memory: their refusal comes before the
+        blocks', whatever the threads do) and return :meth:`_observe` of the scan, to run
+        beside its local GPs (:func:`gpmap3d.threads.beside`)."""
+        plan = None if self.evidence is None else self.evidence.check(scan.points, scan.origins)
+        return lambda: self._observe(scan, plan)
+
+    def _observe(self, scan, plan=None) -> EvidenceTable | None:
         """Label a scan's cells for the calibration and count its rays (fused later by
-        :meth:`_fuse_rays`, once the field update has succeeded)."""
+        :meth:`_fuse_rays`, once the field update has succeeded); ``plan`` from
+        :meth:`RayEvidence.check <gpmap3d.rayevidence.RayEvidence.check>`."""
         table = None
         if self.evidence is not None:
-            table = self.evidence.scan_table(scan.points, scan.origins)
+            table = self.evidence.scan_table(scan.points, scan.origins, plan)
         own = None if table is None else (lambda xyz: self.evidence.read(xyz, table))
         self.calibration.add(scan.points, scan.origins, own)
         return table

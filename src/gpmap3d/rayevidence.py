@@ -109,8 +109,9 @@ class RayEvidence:
         return len(self.table)
 
     # ------------------------------------------------------------------ counting
-    def scan_table(self, points: np.ndarray, origins: np.ndarray) -> EvidenceTable:
-        """Counts of one scan: ``points (N, 3)`` hits and ``origins (N, 3)``, metres.
+    def scan_table(self, points: np.ndarray, origins: np.ndarray, plan=None) -> EvidenceTable:
+        """Counts of one scan: ``points (N, 3)`` hits and ``origins (N, 3)``, metres
+        (``plan``: what :meth:`check` returned for them, so as not to plan them again).
 
         Each ray is sampled every ``edge`` from its origin to ``margin`` before its hit,
         from a random offset (so a sample count estimates the length crossed, without
@@ -123,7 +124,8 @@ class RayEvidence:
             A point beyond the lattice's range, or counts that would exceed the memory
             limit (:func:`gpmap3d.memory.check`; rays kilometres long, say).
         """
-        points, origins, unit, n, lo, shape, box, dense = self._plan(points, origins)
+        plan = self._plan(points, origins) if plan is None else plan
+        points, origins, unit, n, lo, shape, box, dense = plan
         hits = self._flat(list((np.floor(points).astype(np.int64) - lo).T), lo, shape, dense)
         # Box-relative coordinates are small and positive: float32 places a sample in its
         # cell up to ~1e-5 of a cell (truncation is floor here), at half the cost.
@@ -171,12 +173,13 @@ class RayEvidence:
         np.add.at(value, (inverse, np.repeat([0, 1], [len(miss), len(hits)])), 1.0)
         return EvidenceTable(codes, value)
 
-    def check(self, points: np.ndarray, origins: np.ndarray) -> None:
+    def check(self, points: np.ndarray, origins: np.ndarray):
         """Raise the InputError :meth:`scan_table` would raise for this scan (range or
-        memory), without counting: an update calls it before it starts counting beside its
-        local GPs (:func:`gpmap3d.threads.beside`), so that a refusal of the rays comes
-        first, whatever the threads do."""
-        self._plan(points, origins)
+        memory), without counting; returns the plan that :meth:`scan_table` takes. An
+        update calls it before it starts counting beside its local GPs
+        (:func:`gpmap3d.threads.beside`), so that a refusal of the rays comes first,
+        whatever the threads do."""
+        return self._plan(points, origins)
 
     def _plan(self, points: np.ndarray, origins: np.ndarray):
         """A scan in lattice units (hits, origins, unit rays, samples per ray) with its

@@ -8,6 +8,7 @@ from gpmap3d import InputError
 from gpmap3d.cli import main
 from gpmap3d.experiments.clustering import ClusterConfig, cluster_meshes, read_labels
 from gpmap3d.shape import (
+    affinity,
     cluster_scores,
     mmd,
     pairwise_distances,
@@ -135,6 +136,104 @@ def test_same_partition_as_scikit_learn():
     np.fill_diagonal(W, 1.0)
     theirs = SpectralClustering(3, affinity="precomputed", random_state=0).fit_predict(W)
     assert cluster_scores(theirs, ours.labels)["ari"] == 1.0
+
+
+#: The distances of the generated benchmark at seed 1 (``bench_cluster.py``, 2026-12-23,
+#: upper triangle, 3 decimals): 4 boxes, 4 cylinders, 4 ellipsoids. The 9th object, a
+#: single view with 1% noise, lies far from every other, nearest to the ellipsoids.
+SEED1_UPPER = [
+    0.046,
+    0.053,
+    0.05,
+    0.14,
+    0.207,
+    0.143,
+    0.219,
+    0.459,
+    0.849,
+    0.778,
+    0.812,
+    0.002,
+    0.001,
+    0.069,
+    0.094,
+    0.109,
+    0.101,
+    0.411,
+    0.669,
+    0.593,
+    0.628,
+    0.001,
+    0.06,
+    0.089,
+    0.097,
+    0.084,
+    0.424,
+    0.676,
+    0.598,
+    0.636,
+    0.057,
+    0.087,
+    0.093,
+    0.091,
+    0.418,
+    0.674,
+    0.596,
+    0.634,
+    0.03,
+    0.024,
+    0.071,
+    0.443,
+    0.611,
+    0.524,
+    0.576,
+    0.103,
+    0.106,
+    0.351,
+    0.414,
+    0.334,
+    0.377,
+    0.112,
+    0.556,
+    0.789,
+    0.698,
+    0.759,
+    0.561,
+    0.739,
+    0.647,
+    0.698,
+    0.315,
+    0.305,
+    0.305,
+    0.011,
+    0.003,
+    0.006,
+]
+
+
+def test_local_scale_keeps_a_far_object_with_its_nearest_class():
+    D = np.zeros((12, 12))
+    D[np.triu_indices(12, 1)] = SEED1_UPPER
+    D += D.T
+    truth = np.repeat([0, 1, 2], 4)
+    assert np.argsort(D[8])[1] in (9, 10, 11)  # its nearest object is an ellipsoid
+    median = spectral_clustering(D, 3, neighbours=None)  # the thesis's one scale
+    assert median.labels[8] == median.labels[0]  # ... put it with the boxes
+    local = spectral_clustering(D, 3)
+    assert cluster_scores(truth, local.labels)["ari"] == 1.0
+
+
+@pytest.mark.parametrize("neighbours", [None, 1, 3, 7, 50])
+def test_affinity_is_symmetric_bounded_and_scale_free(neighbours):
+    D, _, _ = blobs_distances(2)
+    W = affinity(D, neighbours=neighbours)
+    assert np.array_equal(W, W.T) and np.all(np.diag(W) == 0)
+    off = W[~np.eye(len(W), dtype=bool)]
+    assert np.all((off >= 0) & (off <= 1)) and off.max() > 0.1
+    np.testing.assert_allclose(affinity(7.5 * D, neighbours=neighbours), W, rtol=1e-12)
+    # a given scale overrides both rules
+    fixed = np.exp(-D / 2.0) * (1 - np.eye(len(D)))
+    np.testing.assert_allclose(affinity(D, 2.0, neighbours=neighbours), fixed)
 
 
 def test_scores_known_answers():

@@ -241,7 +241,9 @@ def _figures(out: Path, names, res, D, labels) -> dict:
     im = ax.imshow(res.affinity, cmap="viridis")
     ax.set_xticks(range(len(names)), names, rotation=90, fontsize=7)
     ax.set_yticks(range(len(names)), names, fontsize=7)
-    fig.colorbar(im, ax=ax, shrink=0.7, label="affinity exp(−d / median d)")
+    fig.colorbar(
+        im, ax=ax, shrink=0.7, label="affinity exp(−d / √(s_i s_j)), s_i: 7th neighbour's d"
+    )
     ax.set_title("object affinity")
     with atomic_write(out / "fig_affinity.png", suffix=".png") as tmp:
         fig.savefig(tmp, bbox_inches="tight")
@@ -275,7 +277,8 @@ def _report(r: dict) -> Report:
     rep = Report("Object clustering")
     rep.paragraph(
         f"{len(r['files'])} objects, {r['n_clusters']} clusters (spectral clustering, "
-        "Ng-Jordan-Weiss, on MMD distances between principal-curvature features: "
+        "Ng-Jordan-Weiss with local affinity scales, on MMD distances between "
+        "principal-curvature features: "
         f"{_feature_words(r['config'])})."
     )
     if "scores" in r:

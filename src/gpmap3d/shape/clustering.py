@@ -1,10 +1,13 @@
 """Spectral clustering of objects (Ng, Jordan & Weiss 2002; Gandler 2017, Sec. 2.2.4.1).
 
-Affinity ``W_ij = exp(−d_ij / s)`` from the distances (``s`` the median off-diagonal
-distance unless given), ``W_ii = 0``; ``L = Z^{-1/2} W Z^{-1/2}`` with Z the row sums;
-the t eigenvectors of the t largest eigenvalues as columns; rows normalised to unit
-length; k-means (scikit-learn, seeded) on the rows. The number of clusters is given or
-chosen by the largest gap among the leading eigenvalues of L.
+Affinity ``W_ij = exp(−d_ij / s_ij)`` from the distances, ``W_ii = 0``, with a local
+scale ``s_ij = √(s_i s_j)``, ``s_i`` the distance from object i to its 7th nearest
+neighbour (self-tuning spectral clustering, Zelnik-Manor & Perona 2004: the distances
+are squared MMDs, so this is their ``exp(−MMD² / σ_i σ_j)``), or one scale for all pairs
+(the thesis's median off-diagonal distance, or a given one); ``L = Z^{-1/2} W Z^{-1/2}``
+with Z the row sums; the t eigenvectors of the t largest eigenvalues as columns; rows
+normalised to unit length; k-means (scikit-learn, seeded) on the rows. The number of
+clusters is given or chosen by the largest gap among the leading eigenvalues of L.
 
 scikit-learn's ``SpectralClustering`` is not this algorithm (its embedding skips the
 row normalisation of step 3), so steps 1-3 are written here; the tests check that on
@@ -23,17 +26,47 @@ from ..exceptions import InputError
 __all__ = ["SpectralResult", "affinity", "cluster_scores", "purity", "spectral_clustering"]
 
 
-def affinity(distances: np.ndarray, scale: float | None = None) -> np.ndarray:
-    """``W = exp(−d / scale)`` with a zero diagonal; ``scale`` defaults to the median distance."""
+#: The neighbour whose distance is an object's local affinity scale: Zelnik-Manor &
+#: Perona's 7, not tuned here. With the median scale instead, one scan far from every
+#: object (a single view with 1% noise, nearest to its own class) was put with the boxes
+#: on tuning seed 1 of the generated benchmark (BENCHMARKS.md, issue 16).
+LOCAL_NEIGHBOURS = 7
+
+
+def affinity(
+    distances: np.ndarray, scale: float | None = None, *, neighbours: int | None = LOCAL_NEIGHBOURS
+) -> np.ndarray:
+    """``W = exp(−d / s)`` (K, K) with a zero diagonal.
+
+    Parameters
+    ----------
+    distances : (K, K) array
+        Symmetric, non-negative (squared MMDs here).
+    scale : float, optional
+        One scale ``s`` for every pair.
+    neighbours : int or None
+        Without ``scale``: ``s_ij = √(s_i s_j)``, ``s_i`` the distance from i to its
+        ``neighbours``-th nearest other object (the farthest when there are fewer), so
+        an object far from all others still has its nearest ones as neighbours; None:
+        one scale, the median off-diagonal distance (Gandler 2017).
+    """
     d = np.asarray(distances, dtype=np.float64)
     if d.ndim != 2 or d.shape[0] != d.shape[1]:
         raise InputError(f"`distances` must be a square matrix, got shape {d.shape}")
     if not np.isfinite(d).all() or (d < 0).any():
         raise InputError("`distances` must be finite and non-negative")
     off = d[~np.eye(len(d), dtype=bool)]
-    s = float(np.median(off)) if scale is None else float(scale)
-    if not s > 0:
-        s = 1.0
+    median = float(np.median(off)) if off.size else 1.0
+    if scale is not None:
+        s = np.float64(scale)
+    elif neighbours is None or len(d) < 2:
+        s = np.float64(median)
+    else:
+        k = min(check_int(neighbours, "neighbours"), len(d) - 1)
+        local = np.sort(d, axis=1)[:, k]  # column 0 is the object itself
+        local = np.where(local > 0, local, median if median > 0 else 1.0)
+        s = np.sqrt(np.outer(local, local))
+    s = np.where(s > 0, s, 1.0)
     W = np.exp(-d / s)
     np.fill_diagonal(W, 0.0)
     return W
@@ -56,6 +89,7 @@ def spectral_clustering(
     n_clusters: int | None = None,
     *,
     scale: float | None = None,
+    neighbours: int | None = LOCAL_NEIGHBOURS,
     max_clusters: int | None = None,
     seed: int = 0,
 ) -> SpectralResult:
@@ -65,12 +99,13 @@ def spectral_clustering(
     ----------
     n_clusters : int, optional
         t; None chooses it by the eigengap among the leading ``max_clusters`` eigenvalues.
-    scale : float, optional
-        Affinity scale (default the median off-diagonal distance).
+    scale, neighbours
+        The affinity's scale (:func:`affinity`): one for all pairs, or (default) each
+        object's distance to its 7th nearest neighbour.
     """
     from sklearn.cluster import KMeans
 
-    W = affinity(distances, scale)
+    W = affinity(distances, scale, neighbours=neighbours)
     K = len(W)
     if K < 2:
         raise InputError("clustering needs at least two objects")

@@ -13,8 +13,9 @@ Parts (``--parts``, comma-separated; default all):
   another class (< 1: the variant stays nearer its own object than any other class),
   and the ARI of the 12 objects in 4 clusters. Writes ``drift.md`` and ``drift.json``.
 - ``generated``: ``gpmap3d cluster --benchmark 4 --seed S`` through GPIS (realistic
-  scans) for seeds 0-7 (``--seeds``; 0, 1, 3 tuned on, the others held out),
-  ``--benchmark 3`` at seed 0, and ``--meshes`` (noisy meshes of random resolution).
+  scans) for seeds 0-31 (``--seeds``; see :data:`GENERATED_TUNE` for which were looked
+  at; pictures for seeds 0-7 only), ``--benchmark 3`` at seed 0, and ``--meshes``
+  (noisy meshes of random resolution).
 - ``scanned``: the 12 real objects in 4 classes, as meshes and through GPIS (1,500
   samples, 0.5 mm noise); scores on all and on the held-out objects (not looked at while
   the method and radius were chosen), and the agreement of the two partitions.
@@ -177,16 +178,24 @@ def _subset_scores(j: dict, keep) -> dict:
     return cluster_scores([j["labels"][f] for f in files], [j["assignments"][f] for f in files])
 
 
-#: Seeds of the realistic generated benchmark looked at while choosing the radius rule
-#: and the seen-variance ratio (issue 16); the others are held out.
-GENERATED_TUNE = (0, 1, 3)
+#: Seeds of the realistic generated benchmark looked at while choosing: 0, 1 and 3 (the
+#: radius rule and the seen-variance ratio, issue 16), 8-23 (feature variants on 8-19,
+#: none kept; the local affinity scale adopted after seeing 8-23). The rest (2, 4-7 and
+#: 24-31) are held out.
+GENERATED_TUNE = (0, 1, 3, *range(8, 24))
+#: Seeds whose runs also draw their pictures (the others write numbers only).
+PICTURED = range(8)
 
 
-def generated(out: Path, seeds=(0, 1, 2, 3, 4, 5, 6, 7)) -> dict:
+def generated(out: Path, seeds=tuple(range(32))) -> dict:
     """The realistic benchmark (4 per class) at each seed, 3 per class at seed 0, and
-    the noisy meshes; the mean ARI over the seeds not used for tuning."""
+    the noisy meshes; the mean ARI over all seeds and over the held-out ones."""
     res = {}
-    runs = [(f"generated_seed{s}", ["--benchmark", "4", "--seed", str(s)]) for s in seeds]
+    runs = [
+        (f"generated_seed{s}", ["--benchmark", "4", "--seed", str(s)] + (
+            [] if s in PICTURED else ["--no-pictures"]))
+        for s in seeds
+    ]  # fmt: skip
     runs += [
         ("generated_3per_class", ["--benchmark", "3", "--seed", "0"]),
         ("generated_meshes", ["--benchmark", "4", "--meshes"]),
@@ -247,7 +256,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs/clustering")
     ap.add_argument("--parts", default="drift,generated,scanned,older")
     ap.add_argument(
-        "--seeds", default="0,1,2,3,4,5,6,7", help="generated: seeds of the realistic runs"
+        "--seeds",
+        default=",".join(str(s) for s in range(32)),
+        help="generated: seeds of the realistic runs",
     )
     args = ap.parse_args(argv)
     data, out = Path(args.data), Path(args.out)

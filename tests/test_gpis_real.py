@@ -15,6 +15,7 @@ from gpmap3d.gpis import GPIS
 from gpmap3d.gpis.inducing import farthest_points, kmeans_centres
 from gpmap3d.gpis.normals import estimate_noise
 from gpmap3d.gpis.preprocess import check_object, training_set
+from gpmap3d.gpis.thinwall import mesh_cell_factor
 from gpmap3d.gpis.views import cast_rays, depth_view
 from gpmap3d.surface import marching_cubes_cells
 
@@ -75,6 +76,49 @@ def test_thin_walled_tube_keeps_its_wall_and_its_hole():
     s = ev.surface_scores(m.vertices, m.faces, mesh.vertices, mesh.faces, n_samples=5000)
     diag = float(np.linalg.norm(mesh.extents))
     assert s.completeness_median < 0.01 * diag and s.accuracy_median < 0.01 * diag
+
+
+def two_sheets(gap: float, flip: bool = True):
+    """Two parallel 1 × 1 sheets of points ``gap`` apart, normals facing apart (``flip``)."""
+    u = np.linspace(0.0, 1.0, 41)
+    xy = np.stack(np.meshgrid(u, u), -1).reshape(-1, 2)
+    pts = np.concatenate([np.c_[xy, np.zeros(len(xy))], np.c_[xy, np.full(len(xy), gap)]])
+    up = np.tile([0.0, 0.0, 1.0], (len(xy), 1))
+    return pts, np.concatenate([-up if flip else up, up])
+
+
+@pytest.mark.parametrize(
+    "gap, flip, factor", [(0.4, True, 0.5), (0.6, True, 0.5), (0.8, True, 0.7),
+                          (1.5, True, 1.0), (0.4, False, 1.0)]
+)  # fmt: skip
+def test_mesh_cell_factor_resolves_walls_thinner_than_a_cell(gap, flip, factor):
+    """The cell shrinks until the wall (two sheets with opposite normals) is not thinner
+    than it, down to half; sheets facing the same way are no wall."""
+    cell = 0.1
+    pts, nrm = two_sheets(gap * cell, flip)
+    assert mesh_cell_factor(pts, nrm, cell) == factor
+
+
+def test_a_wall_thinner_than_the_cell_is_meshed_on_a_finer_one():
+    """A 1 mm tube wall under the 1.6 mm default cell (with its true normals: estimated
+    ones are half wrong on a wall this far below the point spacing): GPIS meshes it at half
+    the cell, and the mesh covers more of the wall; a thick object keeps the default cell."""
+    mesh = tube(0.049, 0.05, 0.1)
+    pts, face = trimesh.sample.sample_surface(mesh, 3000, seed=1)
+    pts = pts + 0.0002 * np.random.default_rng(2).normal(size=pts.shape)
+    g = GPIS(seed=0).fit(pts, mesh.face_normals[face])
+    assert g.mesh_cell_factor_ == 0.5
+    diag = float(np.linalg.norm(mesh.extents))
+
+    def completeness(m):
+        return ev.surface_scores(m.vertices, m.faces, mesh.vertices, mesh.faces, n_samples=5000)
+
+    fine, default = completeness(g.mesh()), completeness(g.mesh(g.default_resolution()))
+    assert fine.completeness < default.completeness
+    assert fine.completeness_median < 0.01 * diag
+    ball = trimesh.creation.icosphere(3, radius=0.05)
+    solid = GPIS(seed=0).fit(trimesh.sample.sample_surface(ball, 1000, seed=1)[0])
+    assert solid.mesh_cell_factor_ == 1.0
 
 
 def test_one_depth_view_closes_the_object_and_is_unsure_behind():

@@ -9,7 +9,10 @@ import numpy as np
 from ..config import settings
 from ..exceptions import InputError
 
-__all__ = ["GridPrediction", "cell_lattice", "lattice_bounds", "near_level"]
+__all__ = ["CELLS_PER_SIDE", "GridPrediction", "cell_lattice", "lattice_bounds", "near_level"]
+
+#: The default cell of a GPIS lattice: this many along the object's longest side.
+CELLS_PER_SIDE = 64
 
 
 class GridPrediction(NamedTuple):

@@ -48,7 +48,7 @@ from .fitting import (
     report_hyperparameters,
     train,
 )
-from .grid import GridPrediction, cell_lattice, near_level
+from .grid import CELLS_PER_SIDE, GridPrediction, cell_lattice, near_level
 from .inducing import inducing_spacing, initial_inducing
 from .meshing import keep_faces, relative_threshold, supported_components, surface_cells
 from .posterior import lattice_state, predict_normalised
@@ -312,6 +312,7 @@ class GPIS(ViewerMixin, TouchPlanning):
         self.normalisation_ = data.normalisation
         self.topology_modes_ = data.modes
         self.normals_estimated_ = data.normals_estimated
+        self.mesh_cell_factor_ = data.cell_factor
         self.labels_ = data.labels
         self.n_points_ = data.n_points
         self.n_train_ = len(data.X)
@@ -369,11 +370,11 @@ class GPIS(ViewerMixin, TouchPlanning):
         return min(settings.surface_variance_ratio * self.prior_variance, std * std)
 
     def default_resolution(self) -> float:
-        """1/64 of the longest side of the object's bounding box."""
+        """1/64 of the longest side of the object's bounding box (``CELLS_PER_SIDE``)."""
         self._check_fitted()
         u = self.training_inputs_[: self.n_points_]
         extent = self.normalisation_.scale * (u.max(axis=0) - u.min(axis=0))
-        return float(extent.max()) / 64.0
+        return float(extent.max()) / CELLS_PER_SIDE
 
     def grid(
         self,
@@ -436,7 +437,9 @@ class GPIS(ViewerMixin, TouchPlanning):
         Parameters
         ----------
         resolution : float, optional
-            Grid cell, input units; None: :meth:`default_resolution`.
+            Grid cell, input units; None: :meth:`default_resolution` ×
+            ``mesh_cell_factor_`` (0.7 or 0.5 for walls thinner than the default cell,
+            :func:`~gpmap3d.gpis.thinwall.mesh_cell_factor`).
         variance_threshold : float, "auto" or None
             Cells with a larger variance (input units²) are left out (the mesh ends
             there). "auto" (default) uses :meth:`surface_variance` (1.5 default cells
@@ -455,7 +458,8 @@ class GPIS(ViewerMixin, TouchPlanning):
         self._check_fitted()
         auto = isinstance(variance_threshold, str) and variance_threshold == "auto"
         variance_threshold = check_variance_threshold(variance_threshold, self.surface_variance())
-        res = self.default_resolution() if resolution is None else resolution
+        cell = self.default_resolution() * self.mesh_cell_factor_
+        res = cell if resolution is None else resolution
         res = check_positive(res, "resolution")
         pts = self.normalisation_.inverse(self.training_inputs_[: self.n_points_])
         c = surface_cells(pts, res, 0.15, self._mean, level=level)

@@ -43,8 +43,9 @@ import numpy as np
 
 from .._validation import as_points
 from ..exceptions import InputError
+from .grid import CELLS_PER_SIDE
 from .normals import estimate_noise, estimate_normals
-from .thinwall import wall_offsets
+from .thinwall import mesh_cell_factor, wall_offsets
 
 #: Points nearer than this many noise standard deviations to a point's tangent plane are
 #: its own surface, not a wall behind it (:func:`~gpmap3d.gpis.thinwall.wall_offsets`).
@@ -274,6 +275,9 @@ class TrainingSet:
     noise : float
         Noise standard deviation of the points measured by local plane fits
         (:func:`~gpmap3d.gpis.normals.estimate_noise`), normalised units.
+    cell_factor : float
+        The mesh cell, as a factor of the default one: below 1 for walls thinner than it
+        (:func:`~gpmap3d.gpis.thinwall.mesh_cell_factor`; 1 without normals).
     """
 
     X: np.ndarray
@@ -285,6 +289,7 @@ class TrainingSet:
     modes: tuple[str, ...]
     normals_estimated: bool
     noise: float = 0.0
+    cell_factor: float = 1.0
 
 
 def training_set(
@@ -305,6 +310,8 @@ def training_set(
     estimated = "normals" in modes and obj.normals is None
     noise = estimate_noise(u)
     nrm = estimate_normals(u, noise=noise) if estimated else obj.normals
+    cell = float(np.ptp(u, axis=0).max()) / CELLS_PER_SIDE
+    factor = 1.0 if nrm is None else mesh_cell_factor(u, nrm, cell)
     inner = None if obj.interior is None else norm.forward(obj.interior)
     Xt, yt, src = topology_points(
         u,
@@ -328,4 +335,5 @@ def training_set(
         modes=modes,
         normals_estimated=estimated,
         noise=noise,
+        cell_factor=factor,
     )

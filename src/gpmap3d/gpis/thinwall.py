@@ -33,7 +33,15 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["DENSE_MAX", "WALL_FRACTION", "wall_offsets"]
+__all__ = [
+    "CELL_FACTORS",
+    "CELL_FACTOR_POINTS",
+    "DENSE_MAX",
+    "THIN_WALL_SHARE",
+    "WALL_FRACTION",
+    "mesh_cell_factor",
+    "wall_offsets",
+]
 
 #: Clouds up to this many points test every pair; larger ones their neighbours (k-d tree).
 DENSE_MAX = 20_000
@@ -140,3 +148,86 @@ def _bounds(pts, nrm, rows, cols, tolerance, cos_opposite) -> tuple[np.ndarray, 
         np.where(ahead, ball, np.inf).min(axis=1),
         np.where(behind, ball, np.inf).min(axis=1),
     )
+
+
+#: Marching cubes sees a wall only where the field changes sign between two lattice
+#: nodes, so a wall thinner than a cell leaves holes. An object's walls count as thinner
+#: than a cell ``c`` when more than this share of its points lie on a wall thinner than
+#: ``c`` (:func:`mesh_cell_factor`). Measured on the 15 objects of
+#: ``benchmarks/bench_gpis_real.py`` (3,000 points, 1 mm noise, estimated normals) at the
+#: default cell: 0 to 0.14 on the closed objects, the ramekin and the mug; the red bowl
+#: 0.42; the plate 0.89 and the frypan 0.94. The thickness is a minimum over noisy
+#: distances and reads low: the red bowl's walls are 4.4-9.7 mm (true mesh, 5th to 95th
+#: percentile) under a 2.7 mm cell. The frypan's (2.5 mm at the median) lie under a
+#: 5.6 mm cell, the plate's (4.7 mm) under 4.3 mm. Since the GP's smoothing makes a
+#: noisy wall's positive part thinner than the wall, the low reading errs the right way.
+#: The red bowl is left at its cell on purpose: half the cell gave it 0.223 → 0.205% of
+#: the diagonal in accuracy, but 9.7 s instead of 3.2 s. The ramekin gained nothing at
+#: any finer cell.
+THIN_WALL_SHARE = 0.5
+
+#: Cell sizes :func:`mesh_cell_factor` tries, as factors of the default cell, coarsest
+#: first. The finest bounds the meshing time: half the cell is about 4 × the surface
+#: cells.
+CELL_FACTORS = (1.0, 0.7, 0.5)
+
+#: Points :func:`mesh_cell_factor` looks at (a seeded subsample of larger clouds).
+CELL_FACTOR_POINTS = 5000
+
+
+def mesh_cell_factor(
+    points: np.ndarray,
+    normals: np.ndarray,
+    cell: float,
+    *,
+    share: float = THIN_WALL_SHARE,
+    factors: tuple[float, ...] = CELL_FACTORS,
+    cos_opposite: float = -0.5,
+    seed: int = 0,
+) -> float:
+    """The largest of ``factors`` whose cell ``f × cell`` the object's walls are not
+    thinner than; the last factor when every one is.
+
+    A point's wall thickness is its smallest distance, along the mean of the two normals,
+    to a point with an opposite normal within three default cells (the point spacing
+    does not enter, as long as it is below that). The walls are thinner than a cell when
+    more than ``share`` of the points have a thickness below it.
+
+    Parameters
+    ----------
+    points : (N, 3) array
+    normals : (N, 3) array
+        Unit normals, oriented (a wall's two faces point apart).
+    cell : float
+        The default mesh cell, same units as ``points``.
+    share : float
+        :data:`THIN_WALL_SHARE`.
+    factors : tuple of float
+        Decreasing cell factors to try, at most 1.
+    cos_opposite : float
+        Two normals are opposite when their dot product is below this.
+    seed : int
+        Seeds the subsample of clouds over :data:`CELL_FACTOR_POINTS` points.
+
+    Returns
+    -------
+    float
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    if len(pts) > CELL_FACTOR_POINTS:
+        keep = np.random.default_rng(seed).choice(len(pts), CELL_FACTOR_POINTS, replace=False)
+        pts, nrm = pts[keep], nrm[keep]
+    i, j = cKDTree(pts).query_pairs(3.0 * cell, output_type="ndarray").T
+    opposite = np.einsum("ij,ij->i", nrm[i], nrm[j]) < cos_opposite
+    i, j = i[opposite], j[opposite]
+    across = np.abs(np.einsum("ij,ij->i", pts[j] - pts[i], 0.5 * (nrm[i] - nrm[j])))
+    thickness = np.full(len(pts), np.inf)
+    np.minimum.at(thickness, i, across)
+    np.minimum.at(thickness, j, across)
+    for f in factors:
+        if np.mean(thickness < f * cell) <= share:
+            return float(f)
+    return float(factors[-1])

@@ -301,3 +301,16 @@ def test_depth_test_hides_a_sheet_behind_another():
     assert depth_visible(pts, eye, pixel=0.006, tolerance=0.01).all()
     with pytest.raises(ValueError, match="in front of the eye"):
         depth_visible(pts, np.zeros(3), pixel=0.006, tolerance=0.001)
+
+
+def test_one_sheet_with_flipped_normals_is_no_wall():
+    """Half the normals of one noisy sheet flipped (a partial view's orientation errors):
+    opposite normals, but no distance across, so the cell stays; a wall stays a wall."""
+    rng = np.random.default_rng(0)
+    pts, nrm = two_sheets(0.0)
+    pts = pts[: len(pts) // 2] + 0.002 * rng.normal(size=(len(pts) // 2, 3))
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1)) * rng.choice([-1.0, 1.0], (len(pts), 1))
+    assert mesh_cell_factor(pts, nrm, 0.1) < 1.0  # without a tolerance: a "wall"
+    assert mesh_cell_factor(pts, nrm, 0.1, tolerance=0.008) == 1.0
+    wall, up = two_sheets(0.04)
+    assert mesh_cell_factor(wall, up, 0.1, tolerance=0.008) == 0.5

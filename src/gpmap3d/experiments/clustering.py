@@ -175,8 +175,11 @@ def gpis_mesh(points: np.ndarray, cfg: ClusterConfig) -> tuple[np.ndarray, np.nd
     m = None if cfg.num_inducing is None else min(cfg.num_inducing, len(points))
     g = GPIS(num_inducing=m, seed=cfg.seed).fit(points)
     # The whole surface (curvatures need no holes): variance_threshold=None, not the
-    # default "auto", which cuts 331 of the teddy's 46,328 faces at 1,500 points.
-    v, f, var = g.mesh(variance_threshold=None)
+    # default "auto", which cuts 331 of the teddy's 46,328 faces at 1,500 points. The
+    # default cell, not a thin wall's finer one: the features were chosen on it, and
+    # partial views' flipped normals can read as thin walls (generated seed 4: 0.737 →
+    # 0.542 with the finer cells, before the wall test's tolerance).
+    v, f, var = g.mesh(g.default_resolution(), variance_threshold=None)
     noise = float(max(g.hyperparameters_["noise_std"].values()))
     return v, f, {"vertex_weights": seen_weights(var, g.surface_variance()), "noise_std": noise}
 

@@ -311,7 +311,12 @@ def training_set(
     noise = estimate_noise(u)
     nrm = estimate_normals(u, noise=noise) if estimated else obj.normals
     cell = float(np.ptp(u, axis=0).max()) / CELLS_PER_SIDE
-    factor = 1.0 if nrm is None else mesh_cell_factor(u, nrm, cell)
+    # The wall test's tolerance: the noise on one side of a wall (plane fits of the
+    # same-side neighbours), which both faces of a thin wall do not inflate.
+    factor = 1.0
+    if nrm is not None:
+        side = estimate_noise(u, normals=nrm)
+        factor = mesh_cell_factor(u, nrm, cell, tolerance=WALL_TOLERANCE_NOISE * side)
     inner = None if obj.interior is None else norm.forward(obj.interior)
     Xt, yt, src = topology_points(
         u,

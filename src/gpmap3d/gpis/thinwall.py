@@ -183,6 +183,7 @@ def mesh_cell_factor(
     share: float = THIN_WALL_SHARE,
     factors: tuple[float, ...] = CELL_FACTORS,
     cos_opposite: float = -0.5,
+    tolerance: float = 0.0,
     seed: int = 0,
 ) -> float:
     """The largest of ``factors`` whose cell ``f × cell`` the object's walls are not
@@ -190,8 +191,10 @@ def mesh_cell_factor(
 
     A point's wall thickness is its smallest distance, along the mean of the two normals,
     to a point with an opposite normal within three default cells (the point spacing
-    does not enter, as long as it is below that). The walls are thinner than a cell when
-    more than ``share`` of the points have a thickness below it.
+    does not enter, as long as it is below that), leaving out distances up to
+    ``tolerance``: those are one sheet whose normals' orientation flipped, as on partial
+    views. The walls are thinner than a cell when more than ``share`` of the points have
+    a thickness below it.
 
     Parameters
     ----------
@@ -206,6 +209,8 @@ def mesh_cell_factor(
         Decreasing cell factors to try, at most 1.
     cos_opposite : float
         Two normals are opposite when their dot product is below this.
+    tolerance : float
+        Smallest distance across a wall (about twice the noise on one side of it).
     seed : int
         Seeds the subsample of clouds over :data:`CELL_FACTOR_POINTS` points.
 
@@ -224,6 +229,8 @@ def mesh_cell_factor(
     opposite = np.einsum("ij,ij->i", nrm[i], nrm[j]) < cos_opposite
     i, j = i[opposite], j[opposite]
     across = np.abs(np.einsum("ij,ij->i", pts[j] - pts[i], 0.5 * (nrm[i] - nrm[j])))
+    wall = across > tolerance
+    i, j, across = i[wall], j[wall], across[wall]
     thickness = np.full(len(pts), np.inf)
     np.minimum.at(thickness, i, across)
     np.minimum.at(thickness, j, across)

@@ -172,8 +172,12 @@ def test_benchmark_meshes_samples_each_shape_with_the_stated_noise(monkeypatch):
             self.pts = pts
             return self
 
-        def mesh(self, **options):  # variance_threshold=None: the whole surface
+        def mesh(self, resolution=None, **options):  # variance_threshold=None: the whole surface
+            assert resolution == self.default_resolution()  # the features' cell
             return Mesh(self.pts, np.zeros((0, 3), dtype=np.int64), np.zeros(len(self.pts)))
+
+        def default_resolution(self):
+            return 0.25
 
         # What the pipeline reads besides the mesh: the noise and the surface variance.
         @property

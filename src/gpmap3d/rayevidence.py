@@ -124,7 +124,7 @@ class RayEvidence:
             A point beyond the lattice's range, or counts that would exceed the memory
             limit (:func:`gpmap3d.memory.check`; rays kilometres long, say).
         """
-        plan = self._plan(points, origins) if plan is None else plan
+        plan = self.check(points, origins) if plan is None else plan
         points, origins, unit, n, lo, shape, box, dense = plan
         hits = self._flat(list((np.floor(points).astype(np.int64) - lo).T), lo, shape, dense)
         # Box-relative coordinates are small and positive: float32 places a sample in its
@@ -174,16 +174,12 @@ class RayEvidence:
         return EvidenceTable(codes, value)
 
     def check(self, points: np.ndarray, origins: np.ndarray):
-        """Raise the InputError :meth:`scan_table` would raise for this scan (range or
-        memory), without counting; returns the plan that :meth:`scan_table` takes. An
-        update calls it before it starts counting beside its local GPs
-        (:func:`gpmap3d.threads.beside`), so that a refusal of the rays comes first,
+        """The plan :meth:`scan_table` takes, without counting: the scan in lattice units
+        (hits, origins, unit rays, samples per ray) with its box (corner ``lo``,
+        ``shape``, cells) and layout. Raises the InputError :meth:`scan_table` would
+        (range or memory); an update calls it before it starts counting beside its local
+        GPs (:func:`gpmap3d.threads.beside`), so that a refusal of the rays comes first,
         whatever the threads do."""
-        return self._plan(points, origins)
-
-    def _plan(self, points: np.ndarray, origins: np.ndarray):
-        """A scan in lattice units (hits, origins, unit rays, samples per ray) with its
-        box (corner ``lo``, ``shape``, cells) and layout, checked for range and memory."""
         points = np.asarray(points, np.float64) / self.edge  # lattice units from here on
         origins = np.asarray(origins, np.float64) / self.edge
         ray = points - origins

@@ -18,8 +18,9 @@ were used while choosing the defaults; the others (``held-out``) were not looked
 until the end.
 
 ``--views`` adds the partial-view study: a single depth view (64×64 rays) of each object,
-GPIS of the seen points, and the mean posterior standard deviation at true-surface
-samples on the seen and the unseen side.
+GPIS of the seen points with the camera's position (``viewpoints=eye``) and without, the
+mean posterior standard deviation at true-surface samples on the seen and the unseen
+side, and the mean accuracy of the mesh's vertices near the view's points.
 """
 
 from __future__ import annotations
@@ -115,24 +116,29 @@ def run_object(name: str, path: Path, args) -> dict:
 
 
 def run_view(name: str, path: Path, args) -> dict:
-    """One depth view from +x (elevated 0.5 rad): posterior std on the seen / unseen side."""
+    """One depth view from +x (elevated 0.5 rad): posterior std on the seen / unseen side,
+    with the camera's position given to GPIS (``viewpoints=eye``, as a robot knows it)
+    and without (the bare cloud, ``bare_`` keys)."""
     mesh = trimesh.load(path, force="mesh", process=True)
     c = mesh.bounds.mean(axis=0)
     r = float(np.linalg.norm(mesh.extents))
     eye = c + 1.5 * r * np.array([np.cos(0.5), 0.0, np.sin(0.5)])
     pts = depth_view(mesh.vertices, mesh.faces, eye, c, pixels=64, noise=args.noise, seed=0)
-    g = GPIS(seed=args.seed).fit(pts)
     ref = ev.sample_surface(mesh.vertices, mesh.faces, 4000, seed=1)
     d_seen = ev.point_mesh_distance(ref, *_cloud_tris(pts))
     seen = d_seen < 0.02 * r
-    std = np.sqrt(g.predict(ref).var)
-    return {
-        "object": name,
-        "view_points": len(pts),
-        "std_seen_mm": float(std[seen].mean() * 1e3),
-        "std_unseen_mm": float(std[~seen].mean() * 1e3),
-        "ratio": float(std[~seen].mean() / std[seen].mean()),
-    }
+    out = {"object": name, "view_points": len(pts)}
+    for prefix, vp in (("", eye), ("bare_", None)):
+        g = GPIS(seed=args.seed).fit(pts, viewpoints=vp)
+        std = np.sqrt(g.predict(ref).var)
+        out[prefix + "std_seen_mm"] = float(std[seen].mean() * 1e3)
+        out[prefix + "std_unseen_mm"] = float(std[~seen].mean() * 1e3)
+        out[prefix + "ratio"] = float(std[~seen].mean() / std[seen].mean())
+        m = g.mesh(variance_threshold=None)
+        near = ev.point_mesh_distance(m.vertices, *_cloud_tris(pts)) < 0.02 * r
+        err = ev.point_mesh_distance(m.vertices[near], mesh.vertices, mesh.faces)
+        out[prefix + "seen_accuracy_pct"] = float(100 * err.mean() / r) if near.any() else None
+    return out
 
 
 def _cloud_tris(pts: np.ndarray):
@@ -189,12 +195,17 @@ def main(argv=None) -> int:
             say(f"{name}: one depth view ...")
             views.append(run_view(name, path, args))
     if views:
-        emit("\n| object | view points | mean std seen (mm) | mean std unseen (mm) | ratio |")
-        emit("|---|---|---|---|---|")
+        emit(
+            "\n| object | view points | mean std seen / unseen (mm) | ratio | seen accuracy "
+            "(% diag.) | bare cloud: std seen / unseen | ratio | seen accuracy |"
+        )
+        emit("|---|---|---|---|---|---|---|---|")
         for v in views:
             emit(
-                f"| {v['object']} | {v['view_points']} | {v['std_seen_mm']:.2f} | "
-                f"{v['std_unseen_mm']:.2f} | {v['ratio']:.1f} |"
+                f"| {v['object']} | {v['view_points']} | {v['std_seen_mm']:.2f} / "
+                f"{v['std_unseen_mm']:.2f} | {v['ratio']:.1f} | {v['seen_accuracy_pct']:.3f} | "
+                f"{v['bare_std_seen_mm']:.2f} / {v['bare_std_unseen_mm']:.2f} | "
+                f"{v['bare_ratio']:.1f} | {v['bare_seen_accuracy_pct']:.3f} |"
             )
     if args.out:
         out = Path(args.out)

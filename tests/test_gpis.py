@@ -6,6 +6,7 @@ import itertools
 import numpy as np
 import pytest
 import torch
+import trimesh
 
 from gpmap3d import InputError, NotFittedError, config
 from gpmap3d import evaluation as ev
@@ -450,6 +451,58 @@ def test_estimated_normals_point_outwards():
     cos = (estimate_normals(p) * box.face_normals[f]).sum(1)
     # Orientation is what matters; at the edges PCA blends the two faces' directions.
     assert np.mean(cos > 0) > 0.99 and np.median(cos) > 0.99
+
+
+def test_viewpoints_orient_a_single_view():
+    """One noisy view of a cylinder (generated benchmark, seed 16, object 6: 800 points,
+    1% noise): seen from one side, the open shell is also seen whole from its hollow side,
+    and the guessed viewpoints turn 31% of the normals inwards (0.1% with the camera's
+    position); with it GPIS closes the object where it was seen."""
+    from scipy.spatial import cKDTree
+
+    from gpmap3d.datasets.shapes import benchmark_objects, benchmark_scans
+
+    _, _, pts, cond, eyes = benchmark_scans(4, 16)[6]
+    mesh = benchmark_objects(4, 16)[6][2]
+    assert cond.views == 1
+    dense, face = trimesh.sample.sample_surface(mesh, 100_000, seed=0)
+    true = mesh.face_normals[face][cKDTree(dense).query(pts)[1]]
+
+    def wrong(n):
+        return float(np.mean(np.einsum("ij,ij->i", n, true) < 0))
+
+    assert wrong(estimate_normals(pts, viewpoints=eyes)) < 0.01 < 0.2 < wrong(estimate_normals(pts))
+    diag = float(np.linalg.norm(mesh.extents))
+    m = {}
+    for tag, vp in (("camera", eyes), ("bare", None)):
+        g = GPIS(num_inducing=300, seed=16).fit(pts, viewpoints=vp)
+        m[tag] = g.mesh(g.default_resolution(), variance_threshold=None)
+    # Where seen (vertices near the data), the mesh lies on the cylinder.
+    err = {}
+    for tag, mm in m.items():
+        seen = cKDTree(pts).query(mm.vertices)[0] < 0.02 * diag
+        d = ev.point_mesh_distance(mm.vertices[seen], mesh.vertices, mesh.faces)
+        err[tag] = float(np.quantile(d, 0.9)) / diag
+    print(err)
+    assert err["camera"] < 0.02 and err["bare"] > 1.5 * err["camera"]
+
+
+@pytest.mark.parametrize(
+    ("viewpoints", "normals", "match"),
+    [
+        (np.zeros(2), None, "shape"),
+        (np.full(3, np.nan), None, "finite"),
+        ("first point", None, "at its viewpoint"),
+        (np.full(3, 5.0), "given", "not both"),
+    ],
+)
+def test_bad_viewpoints_are_refused(viewpoints, normals, match):
+    pts, u = sphere_points(100)
+    if isinstance(viewpoints, str):
+        viewpoints = np.full_like(pts, 5.0)
+        viewpoints[0] = pts[0]
+    with pytest.raises(InputError, match=match):
+        GPIS(num_inducing=20).fit(pts, u if normals else None, viewpoints=viewpoints)
 
 
 @pytest.mark.parametrize(

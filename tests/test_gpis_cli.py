@@ -167,8 +167,8 @@ def test_benchmark_meshes_samples_each_shape_with_the_stated_noise(monkeypatch):
         def __init__(self, **kw):
             self.kw = kw
 
-        def fit(self, pts):
-            fitted.append((self.kw, pts))
+        def fit(self, pts, viewpoints=None):
+            fitted.append((self.kw, pts, viewpoints))
             self.pts = pts
             return self
 
@@ -193,13 +193,42 @@ def test_benchmark_meshes_samples_each_shape_with_the_stated_noise(monkeypatch):
     names, labels, meshes = benchmark_meshes(1, cfg, noise_pct=2.0, progress=said.append)
     assert names == ["box0", "cylinder0", "ellipsoid0"] and said == [f"GPIS of {n}" for n in names]
     assert labels == ["box", "cylinder", "ellipsoid"]
-    for (kw, pts), (v, _, options), (_, _, shape) in zip(
+    for (kw, pts, vp), (v, _, options), (_, _, shape) in zip(
         fitted, meshes, benchmark_objects(1, seed=3), strict=True
     ):
-        assert kw == {"num_inducing": 40, "seed": 3} and pts.shape == (600, 3)
+        assert kw == {"num_inducing": 40, "seed": 3} and pts.shape == (600, 3) and vp is None
         np.testing.assert_array_equal(v, pts)
         assert options["noise_std"] == 0.01 and options["vertex_weights"].shape == (600,)
         V, F = np.asarray(shape.vertices, np.float64), np.asarray(shape.faces, np.int64)
         sq, _, _ = igl.point_mesh_squared_distance(pts, V, F)
         std = 0.02 * np.linalg.norm(shape.extents)
         assert np.sqrt(np.mean(sq)) == pytest.approx(std, rel=0.15)
+
+    # The realistic scans: partial views pass their cameras, all-round scans none, and
+    # --no-viewpoints (viewpoints=False) passes none at all.
+    for use in (True, False):
+        fitted.clear()
+        cfg = ClusterConfig(num_inducing=40, seed=5, viewpoints=use)
+        names, _, _ = benchmark_meshes(2, cfg, realistic=True)
+        for name, (_, pts, vp) in zip(names, fitted, strict=True):
+            partial = "view-" in name
+            assert (vp is not None) == (partial and use), name
+            assert vp is None or vp.shape == pts.shape
+
+
+def test_reconstruct_uses_the_files_sensor_origin(tmp_path, capsys):
+    """A single view as an XYZ file whose columns 4-6 are the camera: `reconstruct`
+    orients the normals towards it (and says so); --no-viewpoints does not."""
+    from gpmap3d.datasets.shapes import ScanCondition, scan_points
+
+    box = trimesh.creation.box(extents=(1.0, 0.6, 0.4))
+    pts, eyes = scan_points(box, ScanCondition(400, 0.5, 1), seed=2, viewpoints=True)
+    path = tmp_path / "view.xyz"
+    np.savetxt(path, np.c_[pts, eyes])
+    assert np.allclose(read_points(path).origins, eyes)
+    common = ["--inducing", "60", "--no-pictures", "--resolution", "0.05"]
+    assert main(["reconstruct", str(path), "--out", str(tmp_path / "a"), *common]) == 0
+    assert "towards the sensor" in capsys.readouterr().out
+    out = tmp_path / "b"
+    assert main(["reconstruct", str(path), "--out", str(out), "--no-viewpoints", *common]) == 0
+    assert "towards the sensor" not in capsys.readouterr().out

@@ -117,6 +117,12 @@ def test_scan_conditions():
     # One distant view sees at most three faces of a box: never both of an opposite pair.
     for ax, half in enumerate((0.5, 1.0, 1.5)):
         assert not (np.isclose(pts[:, ax], half).any() and np.isclose(pts[:, ax], -half).any())
+    # The same points with their cameras: each point's face looks towards its camera.
+    same, eyes = scan_points(box, ScanCondition(500, 0.0, 2), seed=0, viewpoints=True)
+    assert np.array_equal(same, scan_points(box, ScanCondition(500, 0.0, 2), seed=0))
+    normal = np.where(np.isclose(np.abs(same), [0.5, 1.0, 1.5]), np.sign(same), 0.0)
+    assert np.all(np.einsum("ij,ij->i", normal, eyes - same) > 0)
+    assert scan_points(box, ScanCondition(50, 0.0, 0), viewpoints=True)[1] is None
     v, f = scan_mesh(box, seed=1, noise_pct=0.0)
     assert 1000 <= len(f) and np.allclose(np.abs(v).max(0), [0.5, 1.0, 1.5])
     with pytest.raises(InputError):

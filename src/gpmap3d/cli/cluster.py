@@ -68,6 +68,11 @@ def add_parser(sub) -> None:
         "original benchmark)",
     )
     p.add_argument(
+        "--no-viewpoints",
+        action="store_true",
+        help="benchmark: fit the partial views' clouds without their cameras' positions",
+    )
+    p.add_argument(
         "--noise",
         type=non_negative,
         default=defaults(benchmark_meshes)["noise_pct"],
@@ -134,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
         compression=None if args.raw_curvatures else args.compression,
         seed=args.seed,
         pictures=not args.no_pictures,
+        viewpoints=not args.no_viewpoints,
     )
     if bool(args.files) == (args.benchmark is not None):
         raise InputError("give object files or --benchmark N (one of the two)")

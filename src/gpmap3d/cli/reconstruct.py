@@ -52,6 +52,20 @@ def add_parser(sub) -> None:
         default=0.0,
         help="add Gaussian noise, %% of the bounding-box diagonal (default 0)",
     )
+    view = p.add_mutually_exclusive_group()
+    view.add_argument(
+        "--viewpoint",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="the sensor's position, in the object's units: the estimated normals face it "
+        "(default: the sensor origins the point cloud file gives, e.g. a PCD VIEWPOINT)",
+    )
+    view.add_argument(
+        "--no-viewpoints",
+        action="store_true",
+        help="ignore the file's sensor origins (normals oriented by guessed viewpoints)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,7 +86,12 @@ def run(args: argparse.Namespace) -> int:
         f"fitting {args.model} ({args.kernel}) to {len(obj.points)} points of {obj.name} ...",
         flush=True,
     )
-    g.fit(obj.points, normals=obj.normals if args.normals else None)
+    viewpoints = None
+    if not (args.normals or args.no_viewpoints):
+        viewpoints = obj.viewpoints if args.viewpoint is None else args.viewpoint
+    if viewpoints is not None:
+        print("normals oriented towards the sensor's position", flush=True)
+    g.fit(obj.points, normals=obj.normals if args.normals else None, viewpoints=viewpoints)
     s = write_reconstruction(
         g,
         obj,

@@ -19,6 +19,9 @@ from ..exceptions import InputError
 __all__ = ["CLASSES", "ScanCondition", "benchmark_objects", "benchmark_scans", "scan_mesh"]
 
 CLASSES = ("box", "cylinder", "ellipsoid")
+#: Distance of a partial view's camera from the object's centre, in diagonals (far: the
+#: visibility model is a distant camera's).
+CAMERA_DISTANCE = 100.0
 
 
 def _ellipsoid(axes: np.ndarray, subdivisions: int = 4):
@@ -92,12 +95,15 @@ def _directions(k: int, rng: np.random.Generator) -> np.ndarray:
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def scan_points(mesh, cond: ScanCondition, seed: int = 0) -> np.ndarray:
+def scan_points(mesh, cond: ScanCondition, seed: int = 0, *, viewpoints: bool = False):
     """(n, 3) noisy samples of a convex ``mesh`` as scanned under ``cond``.
 
     With ``cond.views`` > 0, surface samples are kept where their face looks towards at
     least one of that many seeded view directions (exact visibility for a convex object
-    and a distant camera); ``cond.n_points`` of the visible ones are returned.
+    and a distant camera); ``cond.n_points`` of the visible ones are returned. With
+    ``viewpoints``, also the camera of each point (n, 3): the first view that sees it,
+    :data:`CAMERA_DISTANCE` diagonals from the centre along its direction (None when
+    the scan is all round, which has no one camera).
     """
     import trimesh
 
@@ -105,25 +111,34 @@ def scan_points(mesh, cond: ScanCondition, seed: int = 0) -> np.ndarray:
         raise InputError(f"invalid scan condition {cond}")
     rng = np.random.default_rng(seed)
     pts, face = trimesh.sample.sample_surface(mesh, 8 * cond.n_points, seed=seed)
+    eyes = None
+    diag = float(np.linalg.norm(mesh.extents))
     if cond.views:
         dirs = _directions(cond.views, rng)
-        seen = (mesh.face_normals[face] @ dirs.T > 0.05).any(axis=1)
-        pts = pts[seen]
-    pts = pts[rng.choice(len(pts), cond.n_points, replace=len(pts) < cond.n_points)]
-    std = cond.noise_pct / 100 * float(np.linalg.norm(mesh.extents))
-    return pts + std * rng.normal(size=pts.shape)
+        sees = mesh.face_normals[face] @ dirs.T > 0.05
+        seen = sees.any(axis=1)
+        pts, first = pts[seen], np.argmax(sees[seen], axis=1)
+        eyes = mesh.bounds.mean(axis=0) + CAMERA_DISTANCE * diag * dirs[first]
+    pick = rng.choice(len(pts), cond.n_points, replace=len(pts) < cond.n_points)
+    pts = pts[pick] + cond.noise_pct / 100 * diag * rng.normal(size=(cond.n_points, 3))
+    if not viewpoints:
+        return pts
+    return pts, None if eyes is None else eyes[pick]
 
 
 def benchmark_scans(
     n_per_class: int = 4, seed: int = 0
-) -> list[tuple[str, str, np.ndarray, ScanCondition]]:
-    """``[(name, class, points (n, 3), condition), ...]``: :func:`benchmark_objects` scanned
-    under seeded random conditions (:func:`draw_condition`)."""
+) -> list[tuple[str, str, np.ndarray, ScanCondition, np.ndarray | None]]:
+    """``[(name, class, points (n, 3), condition, viewpoints), ...]``:
+    :func:`benchmark_objects` scanned under seeded random conditions
+    (:func:`draw_condition`), with each point's camera position (n, 3) for partial
+    views (None all round), as :func:`scan_points` gives them."""
     rng = np.random.default_rng(seed + 1000)
     out = []
     for i, (name, cls, mesh) in enumerate(benchmark_objects(n_per_class, seed)):
         cond = draw_condition(rng)
-        out.append((name, cls, scan_points(mesh, cond, seed + i), cond))
+        pts, eyes = scan_points(mesh, cond, seed + i, viewpoints=True)
+        out.append((name, cls, pts, cond, eyes))
     return out
 
 

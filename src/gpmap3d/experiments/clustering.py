@@ -44,6 +44,10 @@ class ClusterConfig:
     which reads as seen on both sides: the realistic generated benchmark's tuning seed 1
     fell from ARI 1.0 to 0.51. So 300, chosen on the tuning objects and seeds
     (``docs/clustering/README.md``).
+
+    ``viewpoints``: the generated benchmark's partial views pass their cameras'
+    positions to GPIS (:meth:`~gpmap3d.gpis.GPIS.fit`), as a robot's depth camera would;
+    False fits the bare clouds.
     """
 
     n_clusters: int | None = None
@@ -57,6 +61,7 @@ class ClusterConfig:
     num_inducing: int | None = 300
     seed: int = 0
     pictures: bool = True
+    viewpoints: bool = True
 
 
 def read_labels(path: str | Path) -> dict[str, str]:
@@ -144,24 +149,30 @@ def benchmark_meshes(
             meshes.append((v, f))
         return names, labels, meshes
     if realistic:
-        scans = [(f"{n}-{c.label}", k, p) for n, k, p, c in benchmark_scans(n_per_class, cfg.seed)]
+        scans = [
+            (f"{n}-{c.label}", k, p, eyes)
+            for n, k, p, c, eyes in benchmark_scans(n_per_class, cfg.seed)
+        ]
     else:
         scans = []
         for name, cls, mesh in benchmark_objects(n_per_class, seed=cfg.seed):
             pts, _ = trimesh.sample.sample_surface(mesh, cfg.n_points, seed=cfg.seed)
             std = noise_pct / 100 * float(np.linalg.norm(mesh.extents))
-            scans.append((name, cls, add_noise(pts, std, cfg.seed)))
-    for name, cls, pts in scans:
+            scans.append((name, cls, add_noise(pts, std, cfg.seed), None))
+    for name, cls, pts, eyes in scans:
         say(f"GPIS of {name}")
         names.append(name)
         labels.append(cls)
-        meshes.append(gpis_mesh(pts, cfg))
+        meshes.append(gpis_mesh(pts, cfg, eyes if cfg.viewpoints else None))
     return names, labels, meshes
 
 
-def gpis_mesh(points: np.ndarray, cfg: ClusterConfig) -> tuple[np.ndarray, np.ndarray, dict]:
-    """GPIS mesh (vertices, faces) of one object's points, the whole surface, and the
-    feature options it implies: which vertices were seen, and the scan's noise.
+def gpis_mesh(
+    points: np.ndarray, cfg: ClusterConfig, viewpoints: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """GPIS mesh (vertices, faces) of one object's points (and their sensor positions,
+    if known), the whole surface, and the feature options it implies: which vertices
+    were seen, and the scan's noise.
 
     The noise is the GPIS likelihood's (plane fits). A sensor-noise estimate on each
     point's own side of thin walls (quadric fits; red bowl 0.96 mm for 0.5 mm added,
@@ -173,7 +184,7 @@ def gpis_mesh(points: np.ndarray, cfg: ClusterConfig) -> tuple[np.ndarray, np.nd
     from ..shape.features import seen_weights
 
     m = None if cfg.num_inducing is None else min(cfg.num_inducing, len(points))
-    g = GPIS(num_inducing=m, seed=cfg.seed).fit(points)
+    g = GPIS(num_inducing=m, seed=cfg.seed).fit(points, viewpoints=viewpoints)
     # The whole surface (curvatures need no holes): variance_threshold=None, not the
     # default "auto", which cuts 331 of the teddy's 46,328 faces at 1,500 points. The
     # default cell, not a thin wall's finer one: the features were chosen on it, and

@@ -227,7 +227,15 @@ class GPIS(ViewerMixin, TouchPlanning):
             return int(self.num_inducing)
         return max(1, min(AUTO_INDUCING, n // 3))
 
-    def fit(self, points, normals=None, *, labels: Sequence | None = None, interior=None) -> GPIS:
+    def fit(
+        self,
+        points,
+        normals=None,
+        *,
+        labels: Sequence | None = None,
+        interior=None,
+        viewpoints=None,
+    ) -> GPIS:
         """Fit the implicit surface of one object.
 
         Parameters
@@ -240,6 +248,9 @@ class GPIS(ViewerMixin, TouchPlanning):
             Sensor of each point (e.g. "visual", "tactile"); each gets its own noise level.
         interior : (K, 3) array, optional
             Points known to be inside (for the "interior" topology mode).
+        viewpoints : (3,) or (N, 3) array, optional
+            The sensor's position (input units), one or per point: estimated normals
+            face it (:func:`~gpmap3d.gpis.normals.estimate_normals`). Not with normals.
 
         Returns
         -------
@@ -255,7 +266,7 @@ class GPIS(ViewerMixin, TouchPlanning):
         sgpr = self.model == "sgpr"
         # 1. Check the settings and the input, before any work.
         names, init, bounds = self._check_settings()
-        obj = check_object(points, normals, labels=labels, interior=interior)
+        obj = check_object(points, normals, labels=labels, interior=interior, viewpoints=viewpoints)
         has_normals = obj.normals is not None or self.topology == "auto"
         modes = parse_topology(self.topology, has_normals, obj.interior is not None)
         self._check_size(obj, modes)

@@ -28,6 +28,7 @@ import numpy as np
 from .. import threads
 
 __all__ = [
+    "GRAZING_COS",
     "NORMAL_DEPTH_PIXEL",
     "NORMAL_DEPTH_TOLERANCE",
     "NORMAL_GAMMA",
@@ -56,6 +57,11 @@ NORMAL_GAMMA = 2.0
 #: 4.6-5.7% on the bowl and 6.5-7.7% on the ramekin; 3 spacings, 13.9 and 11.3%.
 NORMAL_DEPTH_PIXEL = 1.2
 NORMAL_DEPTH_TOLERANCE = 2.0
+
+#: With known viewpoints (:func:`estimate_normals`), normals closer than this cosine to
+#: perpendicular to the line of sight are oriented from their neighbours instead (a
+#: noisy plane fit at a grazing angle can point either way).
+GRAZING_COS = 0.1
 
 #: The depth test's pixel grid has at most this many pixels along each side.
 _DEPTH_MAX_PIXELS = 2048
@@ -210,6 +216,7 @@ def estimate_normals(
     gamma: float = NORMAL_GAMMA,
     noise: float | None = None,
     depth_test: bool = True,
+    viewpoints: np.ndarray | None = None,
 ) -> np.ndarray:
     """Unit normals (N, 3) of a cloud, oriented outwards.
 
@@ -220,6 +227,16 @@ def estimate_normals(
     :data:`NORMAL_DEPTH_PIXEL` median spacings and a tolerance of
     :data:`NORMAL_DEPTH_TOLERANCE` × ``noise`` (the points' noise standard deviation;
     None: :func:`estimate_noise`).
+
+    ``viewpoints`` ((3,) or (N, 3)): the sensor position each point was measured from.
+    A measured point's outward normal faces its sensor, so the normals are turned
+    towards it and the guessed viewpoints are not used; normals within
+    :data:`GRAZING_COS` of the line of sight take their neighbours' orientation. This is
+    what a partial view needs: seen from one side, an open shell is also seen whole from
+    its hollow side, and the guessed viewpoints there outvote the true ones (single
+    views of the generated benchmark: 29% of the normals inwards without, under 1%
+    with, ``docs/gpis_views.md``).
+
     Written here because no library of our runtime stack provides it (Open3D does, but
     is a benchmark dependency only).
     """
@@ -229,7 +246,11 @@ def estimate_normals(
     k = min(k, len(pts) - 1)
     dist, nbr = cKDTree(pts).query(pts, k=k + 1)
     normals = _pca_normals(pts, nbr)
-    if n_views > 0:
+    if viewpoints is not None:
+        sight = np.asarray(viewpoints, dtype=np.float64) - pts
+        cos = np.einsum("ij,ij->i", normals, sight) / np.linalg.norm(sight, axis=1)
+        sign = np.where(np.abs(cos) >= GRAZING_COS, np.sign(cos), 0.0)
+    elif n_views > 0:
         test = None
         if depth_test:
             sigma = estimate_noise(pts, k) if noise is None else float(noise)

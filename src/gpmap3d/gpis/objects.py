@@ -33,12 +33,15 @@ class ObjectData:
     normals : (N, 3) float64 or None
     reference : (V (K, 3), F (L, 3)) or None
         Ground-truth mesh.
+    viewpoints : (3,) or (N, 3) float64 or None
+        The sensor origin(s) a point cloud file gives (PCD ``VIEWPOINT``, ...).
     """
 
     name: str
     points: np.ndarray
     normals: np.ndarray | None
     reference: tuple[np.ndarray, np.ndarray] | None
+    viewpoints: np.ndarray | None = None
 
     @property
     def diagonal(self) -> float:
@@ -102,7 +105,7 @@ def load_object(
         v = plyfile.PlyData.read(str(path))["vertex"].data
         if all(c in (v.dtype.names or ()) for c in ("nx", "ny", "nz")):
             normals = np.stack([v["nx"], v["ny"], v["nz"]], axis=1).astype(np.float64)
-    return ObjectData(path.stem, cloud.points, normals, ref)
+    return ObjectData(path.stem, cloud.points, normals, ref, cloud.origins)
 
 
 def add_noise(points: np.ndarray, std: float, seed: int = 0) -> np.ndarray:

@@ -57,6 +57,7 @@ __all__ = [
     "TrainingSet",
     "check_cloud",
     "check_object",
+    "check_viewpoints",
     "count_training_inputs",
     "estimate_normals",
     "fibonacci_sphere",
@@ -196,6 +197,8 @@ class ObjectInput:
         Sensor labels, sorted (``["points"]`` when none were given).
     interior : (K, 3) float64 or None
         Points known to be inside.
+    viewpoints : (N, 3) float64 or None
+        The sensor position each point was measured from.
     """
 
     points: np.ndarray
@@ -203,10 +206,11 @@ class ObjectInput:
     group: np.ndarray
     labels: list[str]
     interior: np.ndarray | None
+    viewpoints: np.ndarray | None = None
 
 
 def check_object(
-    points, normals=None, *, labels: Sequence | None = None, interior=None
+    points, normals=None, *, labels: Sequence | None = None, interior=None, viewpoints=None
 ) -> ObjectInput:
     """Validate the inputs of :meth:`GPIS.fit <gpmap3d.gpis.GPIS.fit>`; normalise the normals.
 
@@ -214,7 +218,8 @@ def check_object(
     ------
     InputError
         Naming the argument and the problem (see :func:`check_cloud`; normals of another
-        shape or of zero length; labels of another length).
+        shape or of zero length; labels of another length; viewpoints of another shape,
+        not finite, at a point, or given with normals).
     """
     pts = check_cloud(points)
     n = len(pts)
@@ -236,7 +241,27 @@ def check_object(
         values, group = np.unique(lab, return_inverse=True)
         names, group = [str(v) for v in values], np.asarray(group, dtype=np.int64).reshape(-1)
     inner = None if interior is None else as_points(interior, "interior")
-    return ObjectInput(pts, nrm, group, names, inner)
+    return ObjectInput(pts, nrm, group, names, inner, check_viewpoints(viewpoints, pts, nrm))
+
+
+def check_viewpoints(viewpoints, pts: np.ndarray, normals: np.ndarray | None) -> np.ndarray | None:
+    """The sensor position of every point (N, 3), from one (3,) or one per point (N, 3)."""
+    if viewpoints is None:
+        return None
+    if normals is not None:
+        raise InputError("give normals or viewpoints, not both (viewpoints orient estimated ones)")
+    vp = np.asarray(viewpoints, dtype=np.float64)
+    if vp.shape == (3,):
+        vp = np.broadcast_to(vp, pts.shape)
+    if vp.shape != pts.shape:
+        raise InputError(f"`viewpoints` must have shape (3,) or {pts.shape}, got {vp.shape}")
+    if not np.isfinite(vp).all():
+        raise InputError("`viewpoints` must be finite")
+    dist = np.linalg.norm(pts - vp, axis=1)
+    at = dist <= 1e-9 * max(1.0, float(np.ptp(pts, axis=0).max()))
+    if at.any():
+        raise InputError(f"point {int(np.flatnonzero(at)[0])} is at its viewpoint (the sensor)")
+    return np.array(vp)
 
 
 def count_training_inputs(
@@ -309,7 +334,8 @@ def training_set(
     u = norm.forward(obj.points)
     estimated = "normals" in modes and obj.normals is None
     noise = estimate_noise(u)
-    nrm = estimate_normals(u, noise=noise) if estimated else obj.normals
+    vp = None if obj.viewpoints is None else norm.forward(obj.viewpoints)
+    nrm = estimate_normals(u, noise=noise, viewpoints=vp) if estimated else obj.normals
     cell = float(np.ptp(u, axis=0).max()) / CELLS_PER_SIDE
     # The wall test's tolerance: the noise on one side of a wall (plane fits of the
     # same-side neighbours), which both faces of a thin wall do not inflate.

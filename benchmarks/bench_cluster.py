@@ -180,14 +180,18 @@ def _subset_scores(j: dict, keep) -> dict:
 
 #: Seeds of the realistic generated benchmark looked at while choosing: 0, 1 and 3 (the
 #: radius rule and the seen-variance ratio, issue 16), 8-23 (feature variants on 8-19,
-#: none kept; the local affinity scale adopted after seeing 8-23). The rest (2, 4-7 and
-#: 24-31) are held out.
+#: none kept; the local affinity scale adopted after seeing 8-23; the partial views'
+#: cameras given to GPIS after seeing 8-23, whose failures and those of 24-31 were
+#: single views). The rest (2, 4-7 and 24-47) are held out; 32-47 were first run with
+#: the cameras, after that choice.
 GENERATED_TUNE = (0, 1, 3, *range(8, 24))
+#: Seeds of the realistic runs by default.
+GENERATED_SEEDS = tuple(range(48))
 #: Seeds whose runs also draw their pictures (the others write numbers only).
 PICTURED = range(8)
 
 
-def generated(out: Path, seeds=tuple(range(32))) -> dict:
+def generated(out: Path, seeds=GENERATED_SEEDS) -> dict:
     """The realistic benchmark (4 per class) at each seed, 3 per class at seed 0, and
     the noisy meshes; the mean ARI over all seeds and over the held-out ones."""
     res = {}
@@ -207,6 +211,8 @@ def generated(out: Path, seeds=tuple(range(32))) -> dict:
         print(name, res[name], flush=True)
     held = [res[f"generated_seed{s}"]["ari"] for s in seeds if s not in GENERATED_TUNE]
     res["held_out_mean_ari"] = float(np.mean(held)) if held else None
+    fresh = [res[f"generated_seed{s}"]["ari"] for s in seeds if s >= 32]
+    res["fresh_mean_ari"] = float(np.mean(fresh)) if fresh else None  # after the cameras
     res["mean_ari"] = float(np.mean([res[f"generated_seed{s}"]["ari"] for s in seeds]))
     return res
 
@@ -257,7 +263,7 @@ def main(argv=None) -> int:
     ap.add_argument("--parts", default="drift,generated,scanned,older")
     ap.add_argument(
         "--seeds",
-        default=",".join(str(s) for s in range(32)),
+        default=",".join(str(s) for s in GENERATED_SEEDS),
         help="generated: seeds of the realistic runs",
     )
     args = ap.parse_args(argv)

@@ -26,6 +26,7 @@ side, and the mean accuracy of the mesh's vertices near the view's points.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -163,11 +164,31 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=3, help="timed GPIS runs (median)")
     ap.add_argument("--views", action="store_true", help="also run the partial-view study")
+    ap.add_argument(
+        "--load",
+        choices=("none", "torch"),
+        default="none",
+        help="run next to a competing multithreaded process (bench_load.py's torch loop)",
+    )
     ap.add_argument("--no-progress", action="store_true", help="print the table only")
     args = ap.parse_args(argv)
     names = args.objects.split(",") if args.objects else None
     say = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
     rows, views, lines = [], [], []
+    with contextlib.ExitStack() as stack:
+        if args.load != "none":
+            from bench_load import competitor
+
+            info = stack.enter_context(competitor(args.load, args.data, alone=5.0))
+        status = _table(args, names, say, rows, views, lines)
+        if args.load != "none":
+            slowdown = info["rate_alone"] / max(info["rate"](), 1e-12)
+            print(f"competitor ({args.load}) slowed {slowdown:.2f}x by GPIS", flush=True)
+    return status
+
+
+def _table(args, names, say, rows, views, lines) -> int:
+    """Run the objects (and views) and write the table; see :func:`main`."""
 
     def emit(text: str) -> None:
         print(text, flush=True)

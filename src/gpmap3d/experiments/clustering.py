@@ -42,7 +42,8 @@ class ClusterConfig:
     48 mm at the 95th percentile, against 3.0 / 8.6 mm at 300 and 1.2 / 3.1 mm at 500.
     From 400 on, a single view with 1% noise becomes a thin shell hugging its points,
     which reads as seen on both sides: the realistic generated benchmark's tuning seed 1
-    fell from ARI 1.0 to 0.51. So 300, chosen on the tuning objects and seeds
+    fell from ARI 1.0 to 0.51 (bare clouds, before the cameras were given). So 300,
+    chosen on the tuning objects and seeds
     (``docs/clustering/README.md``).
 
     ``viewpoints``: the generated benchmark's partial views pass their cameras'

@@ -234,8 +234,8 @@ def estimate_normals(
     :data:`GRAZING_COS` of the line of sight take their neighbours' orientation. This is
     what a partial view needs: seen from one side, an open shell is also seen whole from
     its hollow side, and the guessed viewpoints there outvote the true ones (single
-    views of the generated benchmark: 29% of the normals inwards without, under 1%
-    with, ``docs/gpis_views.md``).
+    views of the generated benchmark, seeds 8-23: 28% of the normals inwards without,
+    0.6% with; ``benchmarks/bench_normals_views.py``).
 
     Written here because no library of our runtime stack provides it (Open3D does, but
     is a benchmark dependency only).

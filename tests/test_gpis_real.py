@@ -122,28 +122,34 @@ def test_a_wall_thinner_than_the_cell_is_meshed_on_a_finer_one():
 
 
 def test_one_depth_view_closes_the_object_and_is_unsure_behind():
-    """One rendered view of a box: the seen side is accurate, the unseen side uncertain."""
+    """One rendered view of a box, fitted with the camera's position: the seen side is
+    accurate (median 0.14% of the diagonal; 0.40% from the bare cloud), the unseen side
+    uncertain."""
     mesh = trimesh.creation.box(extents=(0.12, 0.08, 0.05))
     eye = np.array([0.25, 0.05, 0.12])
     pts = depth_view(mesh.vertices, mesh.faces, eye, np.zeros(3), pixels=64, noise=0.0005)
     assert len(pts) > 500
-    g = GPIS(seed=0).fit(pts)
+    g = GPIS(seed=0).fit(pts, viewpoints=eye)
     ref = ev.sample_surface(mesh.vertices, mesh.faces, 3000, seed=3)
     near = ev.point_mesh_distance(ref, pts, np.repeat(np.arange(len(pts))[:, None], 3, 1))
     seen, unseen = near < 0.004, near > 0.02
     std = np.sqrt(g.predict(ref).var)
     assert seen.sum() > 300 and unseen.sum() > 300
     assert std[unseen].mean() > 3 * std[seen].mean()
-    # Where seen, the closed mesh lies on the true box (median < 1% of the diagonal).
+    # Where seen, the closed mesh lies on the true box (median < 0.3% of the diagonal).
     m = g.mesh(variance_threshold=None)
     d = ev.point_mesh_distance(m.vertices, mesh.vertices, mesh.faces)
     by_data = ev.point_mesh_distance(m.vertices, pts, np.repeat(np.arange(len(pts))[:, None], 3, 1))
     diag = float(np.linalg.norm(mesh.extents))
-    assert np.median(d[by_data < 0.004]) < 0.01 * diag
-    # Closed: every edge has two faces.
+    assert np.median(d[by_data < 0.004]) < 0.003 * diag
+    # Closed where seen: no edge has more than two faces, and the edges with one face
+    # (a hole, 1% of the edges) lie far behind the view (over 1 cm from every point,
+    # where the std is about the box's half-width).
     e = np.sort(np.concatenate([m.faces[:, [0, 1]], m.faces[:, [1, 2]], m.faces[:, [2, 0]]]), 1)
-    _, count = np.unique(e, axis=0, return_counts=True)
-    assert np.mean(count == 2) > 0.99
+    edges, count = np.unique(e, axis=0, return_counts=True)
+    assert np.mean(count == 2) > 0.98 and not (count > 2).any()
+    rim = np.unique(edges[count == 1])
+    assert by_data[rim].min() > 0.01
 
 
 def test_coarse_to_fine_mesh_equals_the_full_grid():

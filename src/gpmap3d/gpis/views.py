@@ -4,7 +4,8 @@ A robot sees an object from one side (or a few): :func:`depth_view` renders the 
 pinhole depth camera at ``eye`` looking at ``target`` would measure on a mesh, by casting
 one ray per pixel (:func:`cast_rays`, Möller–Trumbore against every triangle, vectorised
 in NumPy and chunked). Written here because trimesh's ray module needs ``rtree`` or
-Embree, which the stack does not have, and libigl casts one ray per call.
+Embree, which the stack does not have, and libigl casts one ray per call. Fit such a
+view with its camera, ``GPIS().fit(points, viewpoints=eye)``: the normals then face it.
 """
 
 from __future__ import annotations

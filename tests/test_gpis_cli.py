@@ -232,3 +232,19 @@ def test_reconstruct_uses_the_files_sensor_origin(tmp_path, capsys):
     out = tmp_path / "b"
     assert main(["reconstruct", str(path), "--out", str(out), "--no-viewpoints", *common]) == 0
     assert "towards the sensor" not in capsys.readouterr().out
+
+
+def test_cluster_passes_a_files_sensor_origins(tmp_path, monkeypatch):
+    """`gpmap3d cluster` on point cloud files: the origins a file gives reach GPIS, and
+    ClusterConfig(viewpoints=False) (`--no-viewpoints`) drops them."""
+    import gpmap3d.experiments.clustering as cl
+
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    path = tmp_path / "view.xyz"
+    np.savetxt(path, np.c_[pts, np.tile([5.0, 0.0, 0.0], (50, 1))])
+    seen = []
+    monkeypatch.setattr(cl, "gpis_mesh", lambda p, cfg, eyes=None: seen.append(eyes))
+    cl.object_mesh(path, as_mesh=False, cfg=cl.ClusterConfig())
+    cl.object_mesh(path, as_mesh=False, cfg=cl.ClusterConfig(viewpoints=False))
+    np.testing.assert_allclose(seen[0], np.tile([5.0, 0.0, 0.0], (50, 1)))
+    assert seen[1] is None

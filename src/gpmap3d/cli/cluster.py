@@ -70,7 +70,8 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--no-viewpoints",
         action="store_true",
-        help="benchmark: fit the partial views' clouds without their cameras' positions",
+        help="fit clouds without their sensors' positions (the benchmark's partial views' "
+        "cameras, a file's sensor origins)",
     )
     p.add_argument(
         "--noise",

@@ -46,9 +46,9 @@ class ClusterConfig:
     chosen on the tuning objects and seeds
     (``docs/clustering/README.md``).
 
-    ``viewpoints``: the generated benchmark's partial views pass their cameras'
-    positions to GPIS (:meth:`~gpmap3d.gpis.GPIS.fit`), as a robot's depth camera would;
-    False fits the bare clouds.
+    ``viewpoints``: the generated benchmark's partial views, and point cloud files with
+    sensor origins, pass them to GPIS (:meth:`~gpmap3d.gpis.GPIS.fit`), as a robot's
+    depth camera would; False fits the bare clouds.
     """
 
     n_clusters: int | None = None
@@ -84,14 +84,16 @@ def read_labels(path: str | Path) -> dict[str, str]:
 
 
 def object_mesh(path: str | Path, *, as_mesh: bool, cfg: ClusterConfig):
-    """The mesh of one object: the file itself, or a GPIS reconstruction of its points."""
+    """The mesh of one object: the file itself, or a GPIS reconstruction of its points
+    (with the sensor origins a point cloud file gives, unless ``cfg.viewpoints`` is off)."""
     from ..gpis.objects import add_noise, load_object
     from ..io.mesh import read_mesh
 
     if as_mesh:
         return read_mesh(path)
     obj = load_object(path, n_points=cfg.n_points, seed=cfg.seed)
-    return gpis_mesh(add_noise(obj.points, cfg.sample_noise, cfg.seed), cfg)
+    eyes = obj.viewpoints if cfg.viewpoints else None
+    return gpis_mesh(add_noise(obj.points, cfg.sample_noise, cfg.seed), cfg, eyes)
 
 
 def benchmark_meshes(

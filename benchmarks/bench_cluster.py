@@ -182,11 +182,12 @@ def _subset_scores(j: dict, keep) -> dict:
 #: radius rule and the seen-variance ratio, issue 16), 8-23 (feature variants on 8-19,
 #: none kept; the local affinity scale adopted after seeing 8-23; the partial views'
 #: cameras given to GPIS after seeing 8-23, whose failures and those of 24-31 were
-#: single views). The rest (2, 4-7 and 24-47) are held out; 32-47 were first run with
-#: the cameras, after that choice.
+#: single views; then ``NOISE_RADIUS`` 1.0 on 8-23 with the cameras). The rest (2, 4-7
+#: and 24-63) are held out; 32-47 were run once with the cameras before the noise
+#: radius was chosen, 48-63 first with both.
 GENERATED_TUNE = (0, 1, 3, *range(8, 24))
 #: Seeds of the realistic runs by default.
-GENERATED_SEEDS = tuple(range(48))
+GENERATED_SEEDS = tuple(range(64))
 #: Seeds whose runs also draw their pictures (the others write numbers only).
 PICTURED = range(8)
 
@@ -211,8 +212,8 @@ def generated(out: Path, seeds=GENERATED_SEEDS) -> dict:
         print(name, res[name], flush=True)
     held = [res[f"generated_seed{s}"]["ari"] for s in seeds if s not in GENERATED_TUNE]
     res["held_out_mean_ari"] = float(np.mean(held)) if held else None
-    fresh = [res[f"generated_seed{s}"]["ari"] for s in seeds if s >= 32]
-    res["fresh_mean_ari"] = float(np.mean(fresh)) if fresh else None  # after the cameras
+    fresh = [res[f"generated_seed{s}"]["ari"] for s in seeds if s >= 48]
+    res["fresh_mean_ari"] = float(np.mean(fresh)) if fresh else None  # after every choice
     res["mean_ari"] = float(np.mean([res[f"generated_seed{s}"]["ari"] for s in seeds]))
     return res
 

@@ -150,4 +150,5 @@ def test_noise_radius_rule():
     assert noise_radius(0.1, None, 2.0) == 0.1
     assert noise_radius(0.1, 0.0, 2.0) == 0.1
     assert noise_radius(0.1, 0.001 * 2.0, 2.0) == 0.1  # 0.1% noise: the default
-    assert noise_radius(0.1, 0.01 * 2.0, 2.0) == pytest.approx(NOISE_RADIUS * 0.1)  # 1%
+    assert noise_radius(0.1, 0.01 * 2.0, 2.0) == pytest.approx(max(0.1, NOISE_RADIUS * 0.1))
+    assert noise_radius(0.1, 0.04 * 2.0, 2.0) == pytest.approx(NOISE_RADIUS * 0.2)  # 4%

@@ -38,10 +38,11 @@ DEFAULT_RADIUS = 0.1
 #: Default scale c of :func:`compress`, units 1 / diagonal.
 DEFAULT_COMPRESSION = 1.0
 #: :func:`noise_radius`: the ball radius is at least this × sqrt(σ / d) × d for scan
-#: noise σ (d the diagonal): 0.15 d at 1% noise, 0.1 d (the default) up to 0.44%. Chosen
-#: on seeds 0, 1 and 3 of the realistic generated benchmark (ARI 1.0 on all three; 2.0
-#: gave 0.83, a fixed 0.1 gave 0.83, a fixed 0.15 lost the older meshes).
-NOISE_RADIUS = 1.5
+#: noise σ (d the diagonal): 0.1 d (the default) up to 1% noise, more above. Chosen on
+#: seeds 8-23 of the realistic generated benchmark once GPIS had the partial views'
+#: cameras (mean ARI 1.000 for 0.8-1.2, 0.967 at 1.3, 0.885 at 1.5). The earlier 1.5
+#: (seeds 0, 1 and 3) made up for single views whose normals pointed inwards.
+NOISE_RADIUS = 1.0
 #: :func:`seen_weights`: a reconstruction's vertex counts as seen where its variance is
 #: at most this × the GPIS's surface variance (vertices near the points: ≤ 2-4 × it at
 #: the 95th percentile; unseen sides of single views: ≥ 12 ×).

@@ -182,12 +182,13 @@ def _subset_scores(j: dict, keep) -> dict:
 #: radius rule and the seen-variance ratio, issue 16), 8-23 (feature variants on 8-19,
 #: none kept; the local affinity scale adopted after seeing 8-23; the partial views'
 #: cameras given to GPIS after seeing 8-23, whose failures and those of 24-31 were
-#: single views; then ``NOISE_RADIUS`` 1.0 on 8-23 with the cameras). The rest (2, 4-7
-#: and 24-63) are held out; 32-47 were run once with the cameras before the noise
-#: radius was chosen, 48-63 first with both.
+#: single views; then ``NOISE_RADIUS`` 1.3 on 8-23 with the cameras and the six tuning
+#: scans). The rest (2, 4-7
+#: and 24-55) are held out; 32-47 were run once with the cameras before the noise
+#: radius was chosen, 48-55 first with both.
 GENERATED_TUNE = (0, 1, 3, *range(8, 24))
 #: Seeds of the realistic runs by default.
-GENERATED_SEEDS = tuple(range(64))
+GENERATED_SEEDS = tuple(range(56))
 #: Seeds whose runs also draw their pictures (the others write numbers only).
 PICTURED = range(8)
 

@@ -38,11 +38,13 @@ DEFAULT_RADIUS = 0.1
 #: Default scale c of :func:`compress`, units 1 / diagonal.
 DEFAULT_COMPRESSION = 1.0
 #: :func:`noise_radius`: the ball radius is at least this × sqrt(σ / d) × d for scan
-#: noise σ (d the diagonal): 0.1 d (the default) up to 1% noise, more above. Chosen on
-#: seeds 8-23 of the realistic generated benchmark once GPIS had the partial views'
-#: cameras (mean ARI 1.000 for 0.8-1.2, 0.967 at 1.3, 0.885 at 1.5). The earlier 1.5
-#: (seeds 0, 1 and 3) made up for single views whose normals pointed inwards.
-NOISE_RADIUS = 1.0
+#: noise σ (d the diagonal): 0.13 d at 1% noise, 0.1 d (the default) up to 0.59%. Chosen
+#: once GPIS had the partial views' cameras, on seeds 8-23 of the realistic generated
+#: benchmark (mean ARI 1.000 for 0.8-1.2, 0.967 at 1.3, 0.885 at 1.5) and the six tuning
+#: scans through GPIS (ARI 0.762 for 1.3-1.5, 0.423 at 1.2 and 1.0): the smallest value
+#: that keeps the latter. The earlier 1.5 (seeds 0, 1 and 3) made up for single views
+#: whose normals pointed inwards.
+NOISE_RADIUS = 1.3
 #: :func:`seen_weights`: a reconstruction's vertex counts as seen where its variance is
 #: at most this × the GPIS's surface variance (vertices near the points: ≤ 2-4 × it at
 #: the 95th percentile; unseen sides of single views: ≥ 12 ×).
